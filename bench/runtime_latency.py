@@ -10,8 +10,15 @@ pose, gait commands, controller state) and a CAN sniffer on the graph's bus, and
 | frame → bearings | CameraFrame published → Bearings published (shared-memory transport, vision pipeline) |
 | bearings → pose | Bearings published → PoseEstimate published (transport, inverse camera map) |
 | pose → command | PoseEstimate published → GaitCommand published (transport, supervisor) |
-| command → CAN | GaitCommand published → the GAIT_CMD frame carrying it received by the sniffer |
-| end to end | capture stamp → that GAIT_CMD frame on the bus |
+| command → CAN | GaitCommand published → the GAIT_CMD frame carrying it on the bus |
+| frame → CAN | CameraFrame published (the image in hand) → that GAIT_CMD frame on the bus: the runtime's share |
+| end to end | capture stamp → that GAIT_CMD frame on the bus (in simulation including the rendering) |
+
+"On the bus" is the kernel's receive stamp of the sniffer's socket (SO_TIMESTAMPNS, which python-can's
+udp_multicast and socketcan interfaces both report), so the sniffer's own scheduling does not count. For a
+real camera the capture stamp is the moment the driver delivered the image, so "frame → CAN" and "end to end"
+differ only by the publish; for the simulated camera the capture stamp is the true pose's, and the difference
+is the rendering, which stands in for the camera's exposure and readout.
 
 Matching a CAN frame to its command: the driver sends GAIT_CMD at once when the command changes (rate
 limit ``[driver] max_command_rate_hz``, raised here to the camera rate so that it does not add a wait) and
@@ -19,6 +26,11 @@ refreshes unchanged ones; so every command whose (gait, speed, turn rate) differ
 matched with the first GAIT_CMD frame after it carrying exactly its values (1 mm/s, 1 mrad/s resolution).
 The robot is kept moving by alternating the goal between two poses whenever the supervisor reports DONE.
 "Sustained" means bearings, poses and commands all arrive at ≥ 95 % of the camera rate.
+
+Scheduling is as deployed: the control path (router, capture, vision, pose, supervisor, driver) at SCHED_FIFO
+20 (``[runtime] realtime_priority``, runtime.scheduling), everything else at normal priority; the table says
+what each process actually got (a process that may not use SCHED_FIFO says so and runs normally).
+``--normal-priority`` measures the graph with every process at normal priority, for comparison.
 
 The sniffer needs the bus, so the benchmark re-runs itself inside a private network namespace (as the tests
 do) unless vcan0 is present. Figures go to stdout (a table) and, with ``--json FILE``, to a file. Not a test.
@@ -47,7 +59,16 @@ REPO = Path(__file__).resolve().parents[1]
 GOALS = ((0.0, -1.6, 0.0), (0.2, -2.5, 0.1))
 START = (0.3, -2.8, 0.2)
 SUSTAINED = 0.95
-HOPS = ("capture → frame", "frame → bearings", "bearings → pose", "pose → command", "command → CAN", "end to end")
+DEPLOYED_PRIORITY = 20  # [runtime] realtime_priority in deploy/etc/rhex-servo/robot.toml
+HOPS = (
+    "capture → frame",
+    "frame → bearings",
+    "bearings → pose",
+    "pose → command",
+    "command → CAN",
+    "frame → CAN",
+    "end to end",
+)
 
 
 class FrameStamps(msgspec.Struct):
@@ -69,6 +90,19 @@ def percentile(values: list[float], q: float) -> float:
     lo = int(pos)
     hi = min(lo + 1, len(s) - 1)
     return s[lo] + (s[hi] - s[lo]) * (pos - lo)
+
+
+def realtime_minus_monotonic_ns(pairs: int = 50) -> int:
+    """CLOCK_REALTIME − CLOCK_MONOTONIC, from the tightest of ``pairs`` back-to-back readings."""
+    best: tuple[int, int] | None = None
+    for _ in range(pairs):
+        m0 = time.monotonic_ns()
+        r = time.time_ns()
+        m1 = time.monotonic_ns()
+        if best is None or m1 - m0 < best[0]:
+            best = (m1 - m0, r - (m0 + m1) // 2)
+    assert best is not None
+    return best[1]
 
 
 @dataclass
@@ -93,6 +127,7 @@ class RateResult:
     hops_ms: dict[str, tuple[float, float, int]] = field(default_factory=dict)  # median, p99, n
     sustained: bool = False
     goals: int = 0
+    scheduling: dict[str, str] = field(default_factory=dict)  # process → what it reported at start
 
 
 def match_can(
@@ -123,7 +158,14 @@ def match_can(
     return out
 
 
-def measure(rate_hz: float, seconds: float, workdir: Path, command_rate_hz: float | None = None) -> RateResult:
+def measure(
+    rate_hz: float,
+    seconds: float,
+    workdir: Path,
+    command_rate_hz: float | None = None,
+    overrides: tuple[str, ...] = (),
+    telemetry: bool = False,
+) -> RateResult:
     """One rate: run the graph, observe zenoh and the bus, return the figures."""
     import zenoh
 
@@ -147,7 +189,9 @@ def measure(rate_hz: float, seconds: float, workdir: Path, command_rate_hz: floa
             f = link.recv(0.05)
             if f is None or f.arbitration_id != 0x100 or f.is_error_frame:
                 continue
-            t = time.monotonic_ns()
+            # the kernel's receive stamp (SO_TIMESTAMPNS, wall clock) when the interface gives one: the moment
+            # the frame reached the bus, whenever this sniffer thread gets to run
+            t = round(f.timestamp_s * 1e9) - offset_ns if f.timestamp_s > 0 else time.monotonic_ns()
             try:
                 d = gp.database().decode_message(0x100, f.data, decode_choices=False)
             except Exception:  # a frame we cannot decode is not a latency sample
@@ -161,6 +205,7 @@ def measure(rate_hz: float, seconds: float, workdir: Path, command_rate_hz: floa
                 )
             )
 
+    offset_ns = realtime_minus_monotonic_ns()
     sniffer = threading.Thread(target=sniff, daemon=True)
     sniffer.start()
     duration = seconds + 30.0
@@ -171,6 +216,8 @@ def measure(rate_hz: float, seconds: float, workdir: Path, command_rate_hz: floa
         "--set", f"driver.max_command_rate_hz={command_rate_hz or max(50.0, rate_hz)}",
         "--set", f"sim_robot.truth_rate_hz={max(30.0, rate_hz)}",
         "--run-dir", str(workdir / f"logs-{rate_hz:g}"),
+        *(a for o in overrides for a in ("--set", o)),
+        *(["--record", str(workdir / f"telemetry-{rate_hz:g}.rrd")] if telemetry else []),
     ]  # fmt: skip
     err = open(workdir / f"up-{rate_hz:g}.stderr", "wb")
     up = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, stdin=subprocess.DEVNULL)
@@ -289,7 +336,10 @@ def measure(rate_hz: float, seconds: float, workdir: Path, command_rate_hz: floa
         if fs in cmd_by_frame:
             hops["command → CAN"].append((t_can - cmd_by_frame[fs]) / 1e6)
             hops["end to end"].append((t_can - fs) / 1e6)
+            if fs in fp:
+                hops["frame → CAN"].append((t_can - fp[fs]) / 1e6)
     result.seconds = elapsed_s
+    result.scheduling = scheduling_of(workdir / f"logs-{rate_hz:g}")
     result.frames, result.poses, result.commands = len(b), len(p), len(cmd_by_frame)
     result.matched = len(can)
     result.changed = sum(1 for i, c in enumerate(cmds) if i == 0 or c[2:] != cmds[i - 1][2:])
@@ -297,6 +347,22 @@ def measure(rate_hz: float, seconds: float, workdir: Path, command_rate_hz: floa
     need = SUSTAINED * rate_hz * elapsed_s
     result.sustained = result.frames >= need and result.poses >= need and result.commands >= need
     return result
+
+
+def scheduling_of(log_dir: Path) -> dict[str, str]:
+    """Each process's scheduling as it logged it when its session opened ("fifo 20", "normal", ...)."""
+    out: dict[str, str] = {}
+    for path in sorted(log_dir.glob("*.log")):
+        for line in path.read_text(errors="replace").splitlines():
+            if '"session open"' not in line:
+                continue
+            try:
+                event = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if "scheduling" in event:
+                out[str(event.get("process", path.stem))] = str(event["scheduling"])
+    return out
 
 
 def print_table(results: list[RateResult]) -> None:
@@ -322,6 +388,9 @@ def print_table(results: list[RateResult]) -> None:
     ]
     for name, fn in rows:
         print(f"| {name} | " + " | ".join(fn(r) for r in results) + " |")
+    for r in results:
+        policies = ", ".join(f"{k} {v}" for k, v in sorted(r.scheduling.items()))
+        print(f"\nscheduling at {r.rate_hz:g} Hz: {policies or 'not reported'}")
     ok = [r.rate_hz for r in results if r.sustained]
     print(f"\nhighest sustained camera rate: {max(ok):g} Hz" if ok else "\nno rate sustained")
 
@@ -338,6 +407,23 @@ def main(argv: list[str] | None = None) -> int:
         metavar="HZ",
         help="[driver] max_command_rate_hz (default: max(50, camera rate)); a changed command waits up to 1/HZ",
     )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="more configuration for the graph, passed to `up` (repeatable), e.g. runtime.realtime_priority=0",
+    )
+    parser.add_argument(
+        "--telemetry",
+        action="store_true",
+        help="also run the telemetry process (recording everything to an .rrd file in a temporary directory)",
+    )
+    parser.add_argument(
+        "--normal-priority",
+        action="store_true",
+        help="leave every process at normal priority (default: SCHED_FIFO 20 for the control path, as deployed)",
+    )
     args = parser.parse_args(argv)
     sys.path.insert(0, str(REPO))
     from runtime import netns
@@ -351,12 +437,14 @@ def main(argv: list[str] | None = None) -> int:
         inner = netns.private_netns_argv([sys.executable, "-m", "bench.runtime_latency", *forwarded])
         return subprocess.run(inner, cwd=REPO, env=netns.private_netns_env(), check=False).returncode
     rates = [float(r) for r in args.rates.split(",") if r.strip()]
+    priority = 0 if args.normal_priority else DEPLOYED_PRIORITY
+    overrides = (f"runtime.realtime_priority={priority}", *args.set)
     results = []
     with tempfile.TemporaryDirectory(prefix="rhex-bench-") as tmp:
         for rate in rates:
             print(f"measuring at {rate:g} Hz for {args.seconds:g} s ...", file=sys.stderr, flush=True)
             try:
-                results.append(measure(rate, args.seconds, Path(tmp), args.command_rate))
+                results.append(measure(rate, args.seconds, Path(tmp), args.command_rate, overrides, args.telemetry))
             except RuntimeError as e:
                 print(f"{rate:g} Hz: {e}", file=sys.stderr)
     print_table(results)

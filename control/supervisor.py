@@ -5,7 +5,10 @@ States and transitions (each transition names its reason in the returned :class:
     IDLE ──goal──► F2 (f̂₂, eq. 61/63)
     F2 ──σ crosses zero (the stable-manifold approximation), confirmed on `flip_confirm` samples──► F1
     F1 ──ξ ≤ γ (center manifold) outside the goal set, after `min_dwell_f1_s`──► F2
-    F1, F2 ──φ < ε, or position and heading within tolerance──► DONE (stop; stays there until a new goal)
+    F1, F2 ──φ < ε, or position and heading within tolerance──► SETTLE (stop, so that no turn is still going on)
+    SETTLE ──the measured pose within the tolerances on every sample for `settle_dwell_s`──► DONE (stop; stays
+           there until a new goal)
+    SETTLE ──a sample outside them (the robot coasted on)──► F1 (resume the approach)
     F1, F2 ──landmark not visible, or pose outside Q──► EMERGENCY_STOP ──after `emergency_stop_s`──► EMERGENCY_ROTATE
     EMERGENCY_* ──landmark visible again with the pose inside Q──► F2 (restart as at the beginning)
     any moving state ──no fresh pose (stale or missing input)──► HOLD (stop) ──fresh pose──► the state it left
@@ -21,6 +24,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from control.camera_map import camera_map
 from control.errors import ControlError
 from control.fields import escape_input, xi_parts
 from control.hybrid import ExperimentalParams, discrete_speed_scaling, regulated_f2_inputs
@@ -32,6 +36,7 @@ class State(StrEnum):
     IDLE = "IDLE"
     F2 = "F2"
     F1 = "F1"
+    SETTLE = "SETTLE"
     DONE = "DONE"
     HOLD = "HOLD"
     EMERGENCY_STOP = "EMERGENCY_STOP"
@@ -54,6 +59,19 @@ class SupervisorParams:
     emergency_stop_s: float = 0.5  # stand still this long before rotating in place
     emergency_turn_radps: float = 0.4  # rotation rate while searching for the landmark
     slow_below_phi: float = 1e-3  # use the slowest gait below this level of φ
+    # Near the field-of-view limits of φ (the edge of Q) the discrete gaits and the latency carry the robot over
+    # the thin barrier of φ before φ can react; there: the slowest gait, a lower turn-rate limit, and (F2) a
+    # regulation target below the current level, so that f̂₂ moves back inside instead of along the edge.
+    edge_slow_rad: float = 0.0  # a beacon this close (rad) to a field-of-view limit of φ → slowest gait …
+    edge_turn_radps: float = 0.6  # … and at most this turn rate
+    edge_guard_rad: float = 0.0  # F2: a beacon this close → regulate towards edge_guard_factor·φ
+    edge_guard_factor: float = 0.3
+    # Latency compensation: control acts on the pose predicted from the measured one by dead reckoning over the
+    # commands already sent but not yet visible in it (those since frame time − actuation_lag_s).
+    actuation_lag_s: float = 0.0  # command → motion delay of the legs (their first-order response); 0: off
+    # Settling (before DONE): command a standstill, then declare DONE only if the measured pose stays within
+    # the goal tolerances for settle_dwell_s; otherwise resume the approach on f₁.
+    settle_dwell_s: float = 0.0
     escape_input: tuple[float, float] = (0.0, 0.2)  # u₃ = (α₁ m/s, α₂ rad/s) of eq. 39, used where f̄₂ vanishes (on W^c)
     experimental: ExperimentalParams = field(default_factory=ExperimentalParams)
 
@@ -65,13 +83,23 @@ class SupervisorParams:
             raise ControlError("min_dwell_f1_s, emergency_stop_s must be ≥ 0 and flip_confirm ≥ 1")
         if not self.emergency_turn_radps > 0:
             raise ControlError(f"emergency_turn_radps must be > 0, got {self.emergency_turn_radps}")
+        for name in ("edge_slow_rad", "edge_guard_rad", "actuation_lag_s", "settle_dwell_s"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ControlError(f"{name} must be finite and ≥ 0, got {v}")
+        if not self.edge_turn_radps > 0:
+            raise ControlError(f"edge_turn_radps must be > 0, got {self.edge_turn_radps}")
+        if not 0 < self.edge_guard_factor < 1:
+            raise ControlError(f"edge_guard_factor must lie in (0, 1), got {self.edge_guard_factor}")
 
 
 @dataclass(frozen=True)
 class Observation:
     """What the supervisor knows at one instant: a pose estimate, whether it is fresh, whether the landmark is seen.
 
-    ``mean_bearing_rad`` (mean of the last seen ζ) tells which way to turn when searching.
+    ``mean_bearing_rad`` (mean of the last seen ζ) tells which way to turn when searching. ``frame_t_s``: when
+    the camera frame behind ``q`` was captured (same clock as ``t_s``); with it, and ``actuation_lag_s`` > 0,
+    control acts on the pose predicted from the commands sent since (:meth:`Supervisor.sent`).
     """
 
     t_s: float
@@ -79,6 +107,7 @@ class Observation:
     fresh: bool
     visible: bool
     mean_bearing_rad: float | None = None
+    frame_t_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -104,6 +133,38 @@ class _Memory:
     phi_target: float | None = None
 
 
+def predict_pose(
+    q: tuple[float, float, float], commands: list[tuple[float, float, float]], t0: float, t1: float
+) -> tuple[float, float, float]:
+    """Dead reckoning (eq. 11) of ``q`` over [t0, t1] under piecewise-constant commands (t_s, forward, turn).
+
+    ``commands`` is sorted by time; each holds from its time to the next one's. Exact arcs per piece.
+    """
+    x, y, th = (float(v) for v in q)
+    for i, (tc, v, w) in enumerate(commands):
+        t_end = commands[i + 1][0] if i + 1 < len(commands) else t1
+        a, b = max(tc, t0), min(t_end, t1)
+        if b <= a:
+            continue
+        dt = b - a
+        if abs(w * dt) < 1e-9:
+            x, y = x - np.sin(th + 0.5 * w * dt) * v * dt, y + np.cos(th + 0.5 * w * dt) * v * dt
+        else:
+            r = v / w
+            x, y = x + r * (np.cos(th + w * dt) - np.cos(th)), y + r * (np.sin(th + w * dt) - np.sin(th))
+        th += w * dt
+    return (float(x), float(y), float(th))
+
+
+def fov_margin_rad(nav: NavigationFunction, q: np.ndarray) -> float | None:
+    """How far (rad) the outermost beacon is inside the field-of-view limits of φ; None if φ has no such limits."""
+    zmax, zmin, landmark = (getattr(nav, a, None) for a in ("zeta_max", "zeta_min", "landmark"))
+    if zmax is None or zmin is None or landmark is None:
+        return None
+    z = camera_map(q[0], landmark)
+    return float(min(zmax - z[0], z[2] - zmin))
+
+
 class Supervisor:
     """Wraps a navigation function, a σ and the §IV-B controller; ``step`` maps observations to decisions."""
 
@@ -112,6 +173,7 @@ class Supervisor:
         self.nav = nav
         self.sigma = sigma
         self._m = _Memory()
+        self._sent: list[tuple[float, float, float]] = []  # (t_s, forward m/s, turn rad/s) actually commanded
 
     @property
     def state(self) -> State:
@@ -124,6 +186,29 @@ class Supervisor:
 
     def clear_goal(self) -> None:
         self._m = _Memory()
+
+    def sent(self, t_s: float, forward_mps: float, turn_radps: float) -> None:
+        """Record the command actually sent at ``t_s`` (after gait quantisation), for latency compensation.
+
+        Keeps the last two seconds (far more than any usable latency).
+        """
+        self._sent.append((float(t_s), float(forward_mps), float(turn_radps)))
+        while len(self._sent) > 1 and self._sent[1][0] < t_s - 2.0:
+            self._sent.pop(0)
+
+    def predicted(self, obs: Observation) -> tuple[float, float, float] | None:
+        """The pose control should act on: obs.q advanced by the commands not yet visible in it (or obs.q)."""
+        lag = self.params.actuation_lag_s
+        if obs.q is None or obs.frame_t_s is None or lag <= 0 or not self._sent:
+            return obs.q
+        return predict_pose(obs.q, self._sent, obs.frame_t_s - lag, obs.t_s)
+
+    def _near_goal(self, q: np.ndarray, scale: float = 1.0) -> bool:
+        p, goal = self.params, self.nav.goal  # type: ignore[union-attr]
+        return bool(
+            np.hypot(q[0] - goal[0], q[1] - goal[1]) <= scale * p.goal_position_tol_m
+            and abs(np.angle(np.exp(1j * (q[2] - goal[2])))) <= scale * p.goal_heading_tol_rad
+        )
 
     def _go(self, state: State, t_s: float, **kw: object) -> None:
         self._m = replace(self._m, state=state, entered_s=t_s, **kw)  # type: ignore[arg-type]
@@ -175,6 +260,25 @@ class Supervisor:
             self._go(State.F2, t, sigma_sign=0.0, flips=0)
             m = self._m
 
+        # -- settling before DONE: stand still and watch the *measured* pose (no prediction: nothing is moving)
+        if m.state == State.SETTLE:
+            if not self._near_goal(q[0]):
+                self._go(State.F1, t)  # coasted out of the tolerances: resume the approach
+                m = self._m
+            elif t - m.entered_s >= p.settle_dwell_s:
+                self._go(State.DONE, t)
+                return self._stop(State.DONE, "settled inside the goal neighbourhood", phi=float(phi_a[0]))
+            else:
+                return self._stop(State.SETTLE, "settling: standing still inside the tolerances", phi=float(phi_a[0]))
+
+        # -- control acts on the pose predicted past the latency (if it is inside Q; else on the measured one)
+        qp = self.predicted(obs)
+        if qp is not None and qp != obs.q:
+            q_pred = np.asarray(qp, dtype=float)[None, :]
+            phi_p, grad_p, inside_p = self.nav.evaluate(q_pred)
+            if inside_p[0]:
+                q, phi_a, grad = q_pred, phi_p, grad_p
+
         phi = float(phi_a[0])
         g = grad
         th = q[:, 2]
@@ -182,10 +286,10 @@ class Supervisor:
         sig = float(self.sigma(q, g)[0])
         tele = {"phi": phi, "xi": xi, "sigma": sig}
 
-        goal = self.nav.goal
-        near = (np.hypot(q[0, 0] - goal[0], q[0, 1] - goal[1]) <= p.goal_position_tol_m
-                and abs(np.angle(np.exp(1j * (q[0, 2] - goal[2])))) <= p.goal_heading_tol_rad)
-        if phi < p.epsilon or near:
+        if phi < p.epsilon or self._near_goal(q[0]):
+            if p.settle_dwell_s > 0:
+                self._go(State.SETTLE, t)
+                return self._stop(State.SETTLE, "reached the goal neighbourhood: stopping to settle", **tele)
             self._go(State.DONE, t)
             return self._stop(State.DONE, "reached the goal neighbourhood", **tele)
 
@@ -205,10 +309,16 @@ class Supervisor:
             self._go(State.F2, t, sigma_sign=0.0, flips=0)
             return self.step(obs)
 
-        speed = p.experimental.speeds_mps[0] if phi < p.slow_below_phi else p.experimental.speeds_mps[-1]
+        margin = fov_margin_rad(self.nav, q)
+        near_edge = margin is not None and margin < p.edge_slow_rad
+        slow = phi < p.slow_below_phi or near_edge
+        speed = p.experimental.speeds_mps[0] if slow else p.experimental.speeds_mps[-1]
+        max_turn = min(p.experimental.max_turn_radps, p.edge_turn_radps) if near_edge else p.experimental.max_turn_radps
         if m.state == State.F2:
             ex = p.experimental
             target = ex.phi_target if m.phi_target is None else m.phi_target
+            if margin is not None and margin < p.edge_guard_rad:
+                target = min(target, p.edge_guard_factor * phi)
             u = regulated_f2_inputs(g, th, phi_a, np.array([m.sigma_sign]), replace(ex, phi_target=target))
             reason = "f̂₂: across the level set (eq. 63)"
         else:
@@ -219,7 +329,7 @@ class Supervisor:
             # on W^c itself f̄₂ = 0: leave it with the constant input u₃ (eq. 39, strategy step 1)
             a1, a2 = p.escape_input
             return Decision(State.F2, False, float(a1), float(a2), "u₃: escaping the center manifold", **tele)
-        cmd = discrete_speed_scaling(u, speed, p.experimental.max_turn_radps)[0]
+        cmd = discrete_speed_scaling(u, speed, max_turn)[0]
         if not np.isfinite(cmd).all():
             return self._stop(m.state, "controller produced a non-finite command", **tele)
         return Decision(m.state, False, float(cmd[0]), float(cmd[1]), reason, **tele)

@@ -101,6 +101,11 @@ class RuntimeSection(_Section, frozen=True):
     health_period_s: Seconds
     stall_timeout_s: Seconds
     log_level: Literal["debug", "info", "warning", "error"]
+    switch_interval_s: Annotated[float, Meta(ge=1e-5, le=0.1)]
+    """``sys.setswitchinterval`` in every process (runtime.scheduling)."""
+    realtime_priority: Annotated[int, Meta(ge=0, le=99)]
+    """SCHED_FIFO priority of the processes in ``realtime_processes``; 0 leaves them at normal priority."""
+    realtime_processes: tuple[Name, ...]
 
 
 class RouterSection(_Section, frozen=True):
@@ -199,6 +204,11 @@ class SupervisorSection(_Section, frozen=True):
     f1_timeout_s: Seconds
     emergency_turn_radps: Positive
     emergency_after_s: Seconds
+    edge_slow_rad: NonNegative
+    edge_turn_radps: Positive
+    edge_guard_rad: NonNegative
+    actuation_lag_s: Annotated[float, Meta(ge=0, le=1)]
+    settle_dwell_s: Annotated[float, Meta(ge=0, le=10)]
 
     def __post_init__(self) -> None:
         if not self.gamma < self.delta:

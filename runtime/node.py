@@ -35,6 +35,7 @@ import collections
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -42,7 +43,7 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from runtime import keys
+from runtime import keys, scheduling
 from runtime.config import ConfigError, RobotConfig, add_config_arguments, config_from_args, config_to_dict
 from runtime.logs import JsonFormatter, StructLogger, configure_logging
 from runtime.messages import (
@@ -139,6 +140,7 @@ class Node:
         self._config_sources = config_sources
         self._handle_signals = handle_signals
         self._stop = threading.Event()
+        self.scheduling = scheduling.SchedulingResult("normal", 0, sys.getswitchinterval())
         self._ready = False
         self._heartbeat_ns: int | None = None
         self._healthy = True
@@ -179,6 +181,15 @@ class Node:
             duration_s=self.duration_s,
             config=list(self._config_sources) or ["defaults"],
         )
+        rt = self.config.runtime
+        self.scheduling = scheduling.apply(
+            self.name,
+            switch_interval_s=rt.switch_interval_s,
+            priority=rt.realtime_priority,
+            processes=rt.realtime_processes,
+        )  # before the session: zenoh's threads inherit the policy
+        if self.scheduling.problem:
+            self.log.warning("real-time scheduling not applied", problem=self.scheduling.problem)
         try:
             self._session = open_session(
                 self.config, mode=self.mode, should_stop=lambda: self._stop.is_set(), log=self.log
@@ -198,6 +209,7 @@ class Node:
             "session open",
             zid=str(self._session.zid()),
             routers=[str(z) for z in self._session.info.routers_zid()],
+            scheduling=self.scheduling.describe(),
         )
         return self
 

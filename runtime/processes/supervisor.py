@@ -86,7 +86,8 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
     """SupervisorParams from ``[supervisor]`` and ``[gait]``; the goal tolerances etc. keep the core's defaults.
 
     ``f1_timeout_s`` is the minimum time on f₁ before a return to f̄₂ (§IV-A.4, "a fixed amount of time"),
-    ``emergency_after_s`` the standstill before rotating in place (§IV-A.3).
+    ``emergency_after_s`` the standstill before rotating in place (§IV-A.3); ``edge_*``, ``actuation_lag_s`` and
+    ``settle_dwell_s`` as in SupervisorParams (slowing at the edge of Q, latency compensation, settling).
     """
     s = cfg.supervisor
     experimental = ExperimentalParams(
@@ -101,6 +102,11 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
         min_dwell_f1_s=s.f1_timeout_s,
         emergency_stop_s=s.emergency_after_s,
         emergency_turn_radps=s.emergency_turn_radps,
+        edge_slow_rad=s.edge_slow_rad,
+        edge_turn_radps=s.edge_turn_radps,
+        edge_guard_rad=s.edge_guard_rad,
+        actuation_lag_s=s.actuation_lag_s,
+        settle_dwell_s=s.settle_dwell_s,
         experimental=experimental,
     )
 
@@ -213,7 +219,7 @@ def observation(
         return Observation(t_s, None, False, False, mean_bearing_rad)
     if pose.valid:
         q = (float(pose.x_m), float(pose.y_m), float(pose.theta_rad))  # type: ignore[arg-type]
-        return Observation(t_s, q, True, True, mean_bearing_rad)
+        return Observation(t_s, q, True, True, mean_bearing_rad, frame_t_s=pose.frame_stamp_ns / 1e9)
     if pose.status in LANDMARK_NOT_SEEN:
         return Observation(t_s, None, True, False, mean_bearing_rad)
     return Observation(t_s, None, False, False, mean_bearing_rad)
@@ -346,12 +352,13 @@ class SupervisorCore:
             obs = Observation(obs.t_s, None, True, False, mean_bearing)
             self.outside_q += 1
         decision = self.supervisor.step(obs)
+        frame_stamp = pose.frame_stamp_ns if pose is not None else None
+        command = gait_command_fields(decision, self.cfg.gait, frame_stamp)
+        self.supervisor.sent(now_ns / 1e9, command["forward_mps"], command["turn_radps"])
         if decision.state in (State.F1, State.F2):
             if self._last_moving is not None and decision.state != self._last_moving:
                 self.switches += 1
             self._last_moving = decision.state
-        frame_stamp = pose.frame_stamp_ns if pose is not None else None
-        command = gait_command_fields(decision, self.cfg.gait, frame_stamp)
         plan = self.plan
         state = {
             "mode": mode_name(decision.state),

@@ -58,7 +58,16 @@ TRAIL_POINTS = 2000
 TRAIL_SPACING_M = 0.005
 TRAIL_RATE_HZ = 1.0
 ARROW_M = 0.15
-MODE_CODES = {"idle": 0, "hold": 1, "emergency_stop": 2, "emergency_rotate": 3, "f2": 4, "f1": 5, "done": 6}
+MODE_CODES = {
+    "idle": 0,
+    "hold": 1,
+    "emergency_stop": 2,
+    "emergency_rotate": 3,
+    "f2": 4,
+    "f1": 5,
+    "done": 6,
+    "settle": 7,  # the supervisor's standstill before DONE
+}
 """``plots/mode``: the controller mode as a number (unknown modes are −1)."""
 
 

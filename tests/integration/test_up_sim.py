@@ -58,13 +58,18 @@ STARTS = [
 unicycle with RHex's gait response (closed loop at 30 Hz, pose noise): each reaches the goal without an
 emergency and keeps the beacons ≥ 0.06 rad inside the lens's field of view even with 0–133 ms of extra
 latency (a loaded machine). Starts straight in front of the goal (x = 0) are avoided: there, with ≥ 4 frames of
-latency, f₁ hunts around the goal without settling (reported to the control core)."""
+latency, f₁ hunted around the goal without settling before the supervisor compensated the latency (kept as
+they were, so that the figures in docs/processes.md stay comparable)."""
 PARALLEL = 1 if netns.vcan_available() else 3
 """Graphs at a time: each udp_multicast run has a bus of its own (a free port); runs on vcan0 would share it."""
 RUN_DURATION_S = 60.0  # up's own bound from the goal being set
 RUN_TIMEOUT_S = 150.0  # ours, for the whole process (start-up and stop included)
 POSITION_TOL_M = 0.10
 HEADING_TOL_RAD = 0.15
+FINAL_POSITION_M = 0.04
+"""The supervisor settles within its 3 cm goal tolerance (by the estimate) before DONE; the truth is within this."""
+FINAL_HEADING_RAD = 0.05
+"""... and its 0.05 rad heading tolerance, standing still (SETTLE), so no turn overshoots it after DONE."""
 RUNNING = ("router", "capture", "sim_robot", "driver", "vision", "pose", "supervisor", "telemetry")
 """The processes of ``up --sim --record``: every entry of keys.PROCESSES but the operator tool ``goal``."""
 
@@ -362,8 +367,10 @@ def test_reaches_the_goal_without_losing_the_landmark(runs: list[Run], index: in
     context = f"start {r.start}: exit {r.rc}, outcome {json.dumps(o)}\n{r.stderr.read_text()[-2000:]}"
     assert r.rc == 0, context
     assert o["reached"] and o["done"], context
-    assert o["final_position_error_m"] <= POSITION_TOL_M, context
-    assert o["final_heading_error_rad"] <= HEADING_TOL_RAD, context
+    assert o["final_position_error_m"] <= FINAL_POSITION_M, context
+    assert o["final_heading_error_rad"] <= FINAL_HEADING_RAD, context
+    assert o["emergencies"] == 0, context  # the beacons never left Q (slowed at its edge, latency compensated)
+    assert o["modes"].get("settle", 0.0) > 0.0, context  # stood still inside the tolerances before DONE
     assert o["truth_samples"] > 100, context  # the verdict rests on the simulated truth
     assert not o["visibility_lost"] and o["visibility_lost_samples"] == 0, context
     assert o["start"] == pytest.approx(list(r.start), abs=0.02), context
