@@ -6,9 +6,10 @@ States and transitions (each transition names its reason in the returned :class:
     F2 ──σ crosses zero (the stable-manifold approximation), confirmed on `flip_confirm` samples──► F1
     F1 ──ξ ≤ γ (center manifold) outside the goal set, after `min_dwell_f1_s`──► F2
     F1, F2 ──φ < ε, or position and heading within tolerance──► SETTLE (stop, so that no turn is still going on)
-    SETTLE ──the measured pose within the tolerances on every sample for `settle_dwell_s`──► DONE (stop; stays
-           there until a new goal)
-    SETTLE ──a sample outside them (the robot coasted on)──► F1 (resume the approach)
+    SETTLE ──after `settle_dwell_s`, the mean of the poses measured while standing inside the tolerances──► DONE
+           (stop; stays there until a new goal)
+    SETTLE ──that mean outside them at the end of the dwell, or beyond `settle_exit_scale` × them earlier (the
+           robot coasted on)──► F1 (resume the approach)
     F1, F2 ──landmark not visible, or pose outside Q──► EMERGENCY_STOP ──after `emergency_stop_s`──► EMERGENCY_ROTATE
     EMERGENCY_* ──landmark visible again with the pose inside Q──► F2 (restart as at the beginning)
     any moving state ──no fresh pose (stale or missing input)──► HOLD (stop) ──fresh pose──► the state it left
@@ -72,6 +73,16 @@ class SupervisorParams:
     # Settling (before DONE): command a standstill, then declare DONE only if the measured pose stays within
     # the goal tolerances for settle_dwell_s; otherwise resume the approach on f₁.
     settle_dwell_s: float = 0.0
+    # While the robot stands, the estimates differ only by noise (several cm at 2.5 m from the landmark, more
+    # than the tolerance), so the judgement is on their mean; a single noisy sample neither ends nor breaks it.
+    # Pose filter: the estimate scatters by centimetres at a few metres from the landmark, enough to flip the
+    # sign of f₁'s forward speed from frame to frame (the robot dithers short of the goal). Control acts on
+    # q̂ ← q̂⁻ + K (q_measured − q̂⁻), q̂⁻ the previous q̂ dead-reckoned (eq. 11) over the commands sent between
+    # the two frames; K = 1 turns it off. The field-of-view test (Q) always uses the measured pose.
+    pose_filter_gain: float = 1.0
+    pose_filter_max_gap_s: float = 0.5  # restart from the measurement after a gap this long (hold, emergency)
+    settle_exit_scale: float = 2.0  # leave SETTLE early once the mean of ≥ settle_min_samples is this far out
+    settle_min_samples: int = 3
     escape_input: tuple[float, float] = (0.0, 0.2)  # u₃ = (α₁ m/s, α₂ rad/s) of eq. 39, used where f̄₂ vanishes (on W^c)
     experimental: ExperimentalParams = field(default_factory=ExperimentalParams)
 
@@ -87,6 +98,15 @@ class SupervisorParams:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ControlError(f"{name} must be finite and ≥ 0, got {v}")
+        if not 0 < self.pose_filter_gain <= 1:
+            raise ControlError(f"pose_filter_gain must lie in (0, 1], got {self.pose_filter_gain}")
+        if not self.pose_filter_max_gap_s > 0:
+            raise ControlError(f"pose_filter_max_gap_s must be > 0, got {self.pose_filter_max_gap_s}")
+        if not self.settle_exit_scale >= 1 or self.settle_min_samples < 1:
+            raise ControlError(
+                f"settle_exit_scale must be ≥ 1 and settle_min_samples ≥ 1, got {self.settle_exit_scale}, "
+                f"{self.settle_min_samples}"
+            )
         if not self.edge_turn_radps > 0:
             raise ControlError(f"edge_turn_radps must be > 0, got {self.edge_turn_radps}")
         if not 0 < self.edge_guard_factor < 1:
@@ -131,6 +151,13 @@ class _Memory:
     resume: State = State.F2
     turn_sign: float = 1.0
     phi_target: float | None = None
+    settle_q: tuple[tuple[float, float, float], ...] = ()  # poses measured in SETTLE so far
+
+
+def mean_pose(poses: tuple[tuple[float, float, float], ...]) -> tuple[float, float, float]:
+    """Mean position and circular mean heading of a non-empty set of poses."""
+    a = np.asarray(poses, dtype=float)
+    return (float(a[:, 0].mean()), float(a[:, 1].mean()), float(np.angle(np.exp(1j * a[:, 2]).mean())))
 
 
 def predict_pose(
@@ -174,6 +201,8 @@ class Supervisor:
         self.sigma = sigma
         self._m = _Memory()
         self._sent: list[tuple[float, float, float]] = []  # (t_s, forward m/s, turn rad/s) actually commanded
+        self._qf: tuple[float, float, float] | None = None  # filtered pose at frame time _qf_t
+        self._qf_t = 0.0
 
     @property
     def state(self) -> State:
@@ -183,6 +212,7 @@ class Supervisor:
         """A new goal: the navigation function and σ built for it; start on f̄₂ (§IV-A.4)."""
         self.nav, self.sigma = nav, sigma
         self._m = _Memory(state=State.F2, entered_s=t_s, sigma_sign=0.0)
+        self._qf = None
 
     def clear_goal(self) -> None:
         self._m = _Memory()
@@ -196,12 +226,37 @@ class Supervisor:
         while len(self._sent) > 1 and self._sent[1][0] < t_s - 2.0:
             self._sent.pop(0)
 
-    def predicted(self, obs: Observation) -> tuple[float, float, float] | None:
-        """The pose control should act on: obs.q advanced by the commands not yet visible in it (or obs.q)."""
-        lag = self.params.actuation_lag_s
-        if obs.q is None or obs.frame_t_s is None or lag <= 0 or not self._sent:
+    def filtered(self, obs: Observation) -> tuple[float, float, float] | None:
+        """The pose filter's estimate at the observation's frame time (obs.q itself when the filter is off).
+
+        Restarts from the measurement at the first frame, after a gap of ``pose_filter_max_gap_s`` and after a
+        new goal; a frame seen twice is not counted twice.
+        """
+        p = self.params
+        if obs.q is None or obs.frame_t_s is None or p.pose_filter_gain >= 1:
             return obs.q
-        return predict_pose(obs.q, self._sent, obs.frame_t_s - lag, obs.t_s)
+        meas = tuple(float(v) for v in obs.q)
+        t = obs.frame_t_s
+        if self._qf is None or t - self._qf_t > p.pose_filter_max_gap_s or t < self._qf_t:
+            self._qf, self._qf_t = meas, t  # type: ignore[assignment]
+            return self._qf
+        if t == self._qf_t:
+            return self._qf
+        lag = p.actuation_lag_s
+        prior = predict_pose(self._qf, self._sent, self._qf_t - lag, t - lag) if self._sent else self._qf
+        k = p.pose_filter_gain
+        dth = float(np.angle(np.exp(1j * (meas[2] - prior[2]))))
+        self._qf = (prior[0] + k * (meas[0] - prior[0]), prior[1] + k * (meas[1] - prior[1]), prior[2] + k * dth)
+        self._qf_t = t
+        return self._qf
+
+    def predicted(self, obs: Observation) -> tuple[float, float, float] | None:
+        """The pose control should act on: the filtered pose advanced by the commands not yet visible in it."""
+        base = self.filtered(obs)
+        lag = self.params.actuation_lag_s
+        if base is None or obs.frame_t_s is None or lag <= 0 or not self._sent:
+            return base
+        return predict_pose(base, self._sent, obs.frame_t_s - lag, obs.t_s)
 
     def _near_goal(self, q: np.ndarray, scale: float = 1.0) -> bool:
         p, goal = self.params, self.nav.goal  # type: ignore[union-attr]
@@ -262,14 +317,22 @@ class Supervisor:
 
         # -- settling before DONE: stand still and watch the *measured* pose (no prediction: nothing is moving)
         if m.state == State.SETTLE:
-            if not self._near_goal(q[0]):
-                self._go(State.F1, t)  # coasted out of the tolerances: resume the approach
+            self.filtered(obs)  # keep the filter current while standing
+            samples = (*m.settle_q, (float(q[0, 0]), float(q[0, 1]), float(q[0, 2])))
+            mean = np.asarray(mean_pose(samples))
+            phi_now = float(phi_a[0])
+            if t - m.entered_s >= p.settle_dwell_s:
+                if self._near_goal(mean):
+                    self._go(State.DONE, t)
+                    return self._stop(State.DONE, "settled inside the goal neighbourhood", phi=phi_now)
+                self._go(State.F1, t)  # stood still outside the tolerances: resume the approach
                 m = self._m
-            elif t - m.entered_s >= p.settle_dwell_s:
-                self._go(State.DONE, t)
-                return self._stop(State.DONE, "settled inside the goal neighbourhood", phi=float(phi_a[0]))
+            elif len(samples) >= p.settle_min_samples and not self._near_goal(mean, p.settle_exit_scale):
+                self._go(State.F1, t)  # clearly coasted out: resume the approach at once
+                m = self._m
             else:
-                return self._stop(State.SETTLE, "settling: standing still inside the tolerances", phi=float(phi_a[0]))
+                self._m = replace(m, settle_q=samples)
+                return self._stop(State.SETTLE, "settling: standing still, averaging the estimates", phi=phi_now)
 
         # -- control acts on the pose predicted past the latency (if it is inside Q; else on the measured one)
         qp = self.predicted(obs)
@@ -288,7 +351,7 @@ class Supervisor:
 
         if phi < p.epsilon or self._near_goal(q[0]):
             if p.settle_dwell_s > 0:
-                self._go(State.SETTLE, t)
+                self._go(State.SETTLE, t, settle_q=())
                 return self._stop(State.SETTLE, "reached the goal neighbourhood: stopping to settle", **tele)
             self._go(State.DONE, t)
             return self._stop(State.DONE, "reached the goal neighbourhood", **tele)

@@ -71,6 +71,72 @@ class RobotSection(_Section, frozen=True):
     """Key prefix ``rhex/<id>/…``."""
 
 
+CertName = Annotated[str, Meta(pattern=r"^([A-Za-z0-9_-]{1,32})?$")]
+"""A certificate common name (one key chunk), or empty for "the process name"."""
+
+
+class TlsSection(_Section, frozen=True):
+    """``[zenoh.tls]``: mutual TLS between every process and the router (docs/security.md).
+
+    The files default to ``<cert_dir>/ca.pem``, ``<cert_dir>/<identity>.pem`` and ``<cert_dir>/<identity>.key``,
+    where ``identity`` is the process name (``operator`` for the tools ``goal`` and ``echo``). Whether they can
+    be read is checked when a session is opened (``runtime.security.check_files``), not here: a configuration
+    is also loaded by tools that never present a certificate (``python -m runtime.security acl``).
+    """
+
+    enabled: bool
+    cert_dir: str
+    root_ca: str
+    certificate: str
+    private_key: str
+    identity: CertName
+    verify_name_on_connect: bool
+    """Clients check the router's certificate names (SANs) against the host they connect to."""
+    plain_endpoints: tuple[Endpoint, ...]
+    """Endpoints exempt from the tls/ rule (e.g. a Unix socket for a local observer); none with [zenoh.acl]."""
+
+    def __post_init__(self) -> None:
+        for name in ("cert_dir", "root_ca", "certificate", "private_key"):
+            value = getattr(self, name)
+            if any(c in value for c in "\0\n\r"):
+                _fail(name, "expected a file system path (no NUL or line break)", value)
+        if self.enabled and not self.cert_dir and not (self.root_ca and self.certificate and self.private_key):
+            _fail(
+                "cert_dir",
+                "expected the certificate directory (root_ca, certificate or private_key is empty)",
+                self.cert_dir,
+                ("enabled", "root_ca", "certificate", "private_key"),
+            )
+
+    def plain(self, endpoints: Iterable[str]) -> list[str]:
+        """The endpoints that are neither ``tls/…`` nor exempt by ``plain_endpoints``."""
+        return [e for e in endpoints if not e.startswith("tls/") and e not in self.plain_endpoints]
+
+
+class AclSection(_Section, frozen=True):
+    """``[zenoh.acl]``: the router's access-control list, default deny, one subject per certificate CN.
+
+    The rules are derived at the router's start from ``[robot] id`` and ``runtime.keys.PROCESSES``
+    (``runtime.security.access_control``); only ``operators`` is configurable.
+    """
+
+    enabled: bool
+    operators: tuple[Name, ...]
+    """Certificate CNs allowed to query ``control/goal`` (and to watch every key read-only)."""
+
+    def __post_init__(self) -> None:
+        from runtime.keys import PROCESSES  # runtime.keys does not import this module; keep config light
+
+        overlap = sorted(set(self.operators) & set(PROCESSES))
+        if overlap:
+            _fail("operators", "expected certificate names of their own, not process names", overlap)
+        if len(set(self.operators)) != len(self.operators):
+            _fail("operators", "expected each name once", list(self.operators))
+
+
+_TLS_ENDPOINTS = "with zenoh.tls enabled every endpoint must be tls/HOST:PORT (or in zenoh.tls.plain_endpoints)"
+
+
 class ZenohSection(_Section, frozen=True):
     mode: Literal["client", "peer"]
     connect: tuple[Endpoint, ...]
@@ -82,8 +148,11 @@ class ZenohSection(_Section, frozen=True):
     retry_initial_s: Seconds
     retry_max_s: Seconds
     shared_memory: bool
+    tls: TlsSection
+    acl: AclSection
     extra: dict[str, Any]
-    """Raw zenoh configuration, json5 path → value, inserted last (TLS, access control, ...)."""
+    """Raw zenoh configuration, json5 path → value, inserted last (the escape hatch: anything the sections
+    above do not cover; its entries win over theirs)."""
 
     def __post_init__(self) -> None:
         if self.retry_max_s < self.retry_initial_s:
@@ -95,6 +164,34 @@ class ZenohSection(_Section, frozen=True):
             )
         if self.mode == "client" and not self.connect:
             _fail("connect", "a client needs at least one endpoint to connect to", list(self.connect), ("mode",))
+        if self.acl.enabled and not self.tls.enabled:
+            _fail(
+                "acl.enabled",
+                "the access-control list identifies processes by their certificates: expected zenoh.tls.enabled = true",
+                True,
+                ("tls.enabled",),
+            )
+        if self.acl.enabled and self.tls.plain_endpoints:
+            _fail(
+                "tls.plain_endpoints",
+                "expected none with zenoh.acl enabled (a link without a certificate has no identity to grant)",
+                list(self.tls.plain_endpoints),
+                ("acl.enabled",),
+            )
+        if self.tls.enabled:
+            for name in ("connect", "listen"):
+                plain = self.tls.plain(getattr(self, name))
+                if plain:
+                    _fail(name, _TLS_ENDPOINTS, plain, ("tls.enabled", "tls.plain_endpoints"))
+
+
+def _check_router_tls(zenoh: ZenohSection, router: RouterSection) -> None:
+    """``[router]`` endpoints under ``[zenoh.tls]`` (a cross-section rule, called by RobotConfig)."""
+    if zenoh.tls.enabled:
+        for name in ("listen", "connect"):
+            plain = zenoh.tls.plain(getattr(router, name))
+            if plain:
+                _fail(f"router.{name}", _TLS_ENDPOINTS, plain, ("zenoh.tls.enabled", "zenoh.tls.plain_endpoints"))
 
 
 class RuntimeSection(_Section, frozen=True):
@@ -209,6 +306,7 @@ class SupervisorSection(_Section, frozen=True):
     edge_guard_rad: NonNegative
     actuation_lag_s: Annotated[float, Meta(ge=0, le=1)]
     settle_dwell_s: Annotated[float, Meta(ge=0, le=10)]
+    pose_filter_gain: Annotated[float, Meta(gt=0, le=1)]
 
     def __post_init__(self) -> None:
         if not self.gamma < self.delta:
@@ -289,6 +387,7 @@ class RobotConfig(_Section, frozen=True):
     telemetry: TelemetrySection
 
     def __post_init__(self) -> None:
+        _check_router_tls(self.zenoh, self.router)
         period = 1.0 / self.supervisor.rate_hz
         if self.driver.deadman_timeout_s <= 2 * period:
             _fail(

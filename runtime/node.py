@@ -192,7 +192,11 @@ class Node:
             self.log.warning("real-time scheduling not applied", problem=self.scheduling.problem)
         try:
             self._session = open_session(
-                self.config, mode=self.mode, should_stop=lambda: self._stop.is_set(), log=self.log
+                self.config,
+                process=self.name,
+                mode=self.mode,
+                should_stop=lambda: self._stop.is_set(),
+                log=self.log,
             )
             if self._liveliness:
                 self._token = self._session.liveliness().declare_token(keys.alive_key(self.robot_id, self.name))

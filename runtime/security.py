@@ -20,10 +20,12 @@ matching subscriber. Every process is therefore granted ``declare_subscriber`` *
 ``declare_queryable`` egress; without those an authorised put never leaves its process. What a process may
 *put* is checked on ingress at the router, whatever the client's own session believes.
 
-The functions here are pure: they return zenoh json5 paths → values (``[zenoh.extra]`` entries), and
-:func:`secured` returns a :class:`~runtime.config.RobotConfig` with them merged in. ``python -m
-runtime.security`` prints the ACL, the ``--set`` arguments of a process, or the router's environment file
-(``deploy/systemd/rhex-servo-router.service`` runs it in ``ExecStartPre``).
+The settings are the typed sections ``[zenoh.tls]`` and ``[zenoh.acl]`` of the configuration
+(:class:`~runtime.config.TlsSection`, :class:`~runtime.config.AclSection`, validated by ``runtime.config``).
+The functions here are pure: they turn them into zenoh json5 paths → values, which
+:func:`runtime.session.zenoh_config` inserts for one session (:func:`session_entries`; the router's session gets
+the ACL, derived at its start from ``[robot] id``), before ``[zenoh.extra]``, the escape hatch, whose entries win.
+``python -m runtime.security`` prints the ACL or the ``--set`` arguments a systemd unit gives its process.
 """
 
 from __future__ import annotations
@@ -31,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -42,7 +43,7 @@ import msgspec
 from msgspec import Meta
 
 from runtime import keys
-from runtime.config import ConfigError, RobotConfig, load_config
+from runtime.config import AclSection, ConfigError, RobotConfig, TlsSection, default_config, load_config
 
 ROUTER = "router"
 OPERATOR = "operator"
@@ -54,8 +55,6 @@ TOOLS = frozenset({"goal", "echo"})
 TLS_PREFIX = "transport/link/tls"
 ACL_KEY = "access_control"
 PROTOCOLS_KEY = "transport/link/protocols"
-ROUTER_ENV_VAR = "RHEX_ACCESS_CONTROL"
-"""Variable of the router's environment file that carries the ACL (one TOML inline table)."""
 
 AclMessage = Literal[
     "put",
@@ -78,32 +77,29 @@ class SecurityError(ConfigError):
 
 
 # ---------------------------------------------------------------------------------------------------------
-# settings: the proposed [zenoh.tls] and [zenoh.acl] sections (see docs/security.md, "Configuration")
+# settings: the [zenoh.tls] and [zenoh.acl] sections of runtime.config
+
+TlsSettings = TlsSection
+"""``[zenoh.tls]`` (defined with the rest of the schema in runtime/config.py)."""
+AclSettings = AclSection
+"""``[zenoh.acl]`` (defined with the rest of the schema in runtime/config.py)."""
 
 
-class TlsSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """``[zenoh.tls]``: mutual TLS between every process and the router.
-
-    Files default to ``<cert_dir>/ca.pem``, ``<cert_dir>/<identity>.pem`` and ``<cert_dir>/<identity>.key``
-    where ``identity`` is the process name (``operator`` for the tools in :data:`TOOLS`).
-    """
-
-    enabled: bool = False
-    cert_dir: str = "/etc/rhex-servo/certs"
-    root_ca: str = ""
-    certificate: str = ""
-    private_key: str = ""
-    identity: Annotated[str, Meta(pattern=r"^([A-Za-z0-9_-]{1,32})?$")] = ""
-    verify_name_on_connect: bool = True
-    """Clients check the router's certificate names (SANs) against the host they connect to."""
+def _section(kind: type[Any], default: Any, field: str, fields: Mapping[str, Any]) -> Any:
+    try:
+        return msgspec.convert({**msgspec.to_builtins(default), **fields}, kind)
+    except msgspec.ValidationError as e:
+        raise ConfigError(f"{field}: {e}") from None
 
 
-class AclSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """``[zenoh.acl]``: the router's access-control list (default deny; needs ``[zenoh.tls]``)."""
+def tls_settings(**fields: Any) -> TlsSection:
+    """``[zenoh.tls]`` with the embedded defaults and ``fields`` changed, validated (for code and tests)."""
+    return _section(TlsSection, default_config().zenoh.tls, "zenoh.tls", fields)  # type: ignore[no-any-return]
 
-    enabled: bool = False
-    operators: tuple[CN, ...] = (OPERATOR,)
-    """Certificate CNs allowed to query ``control/goal`` (and to watch every key read-only)."""
+
+def acl_settings(**fields: Any) -> AclSection:
+    """``[zenoh.acl]`` with the embedded defaults and ``fields`` changed, validated."""
+    return _section(AclSection, default_config().zenoh.acl, "zenoh.acl", fields)  # type: ignore[no-any-return]
 
 
 @dataclass(frozen=True)
@@ -115,14 +111,23 @@ class TlsFiles:
     private_key: str
 
 
-def identity_of(process: str, tls: TlsSettings | None = None) -> str:
-    """The certificate CN a process presents: ``[zenoh.tls] identity``, else its name (tools: operator)."""
+def identity_of(process: str | None, tls: TlsSection | None = None) -> str:
+    """The certificate CN a session presents: ``[zenoh.tls] identity``, else its process name (tools: operator).
+
+    Raises SecurityError naming ``zenoh.tls.identity`` when neither is known (a session opened without its
+    process name): guessing a certificate would be worse than refusing to start.
+    """
     if tls is not None and tls.identity:
         return tls.identity
+    if process is None:
+        raise SecurityError(
+            "zenoh.tls.identity: this session was opened without a process name, so it cannot pick its "
+            "certificate; set zenoh.tls.identity (or pass process= to runtime.session.open_session)"
+        )
     return OPERATOR if process in TOOLS else keys.check_name("process name", process)
 
 
-def tls_files(tls: TlsSettings, process: str) -> TlsFiles:
+def tls_files(tls: TlsSection, process: str | None) -> TlsFiles:
     """Resolve the CA, certificate and key paths of ``process`` (no file is read)."""
     ident = identity_of(process, tls)
     base = Path(tls.cert_dir)
@@ -137,11 +142,25 @@ def tls_files(tls: TlsSettings, process: str) -> TlsFiles:
 # the zenoh TLS entries
 
 
-def tls_entries(files: TlsFiles, role: Role, *, verify_name_on_connect: bool = True) -> dict[str, Any]:
+def endpoint_protocol(endpoint: str) -> str:
+    """``tls/127.0.0.1:7447`` → ``tls``."""
+    return endpoint.split("/", 1)[0]
+
+
+def tls_entries(
+    files: TlsFiles,
+    role: Role,
+    *,
+    verify_name_on_connect: bool = True,
+    listens: bool | None = None,
+    protocols: Sequence[str] = ("tls",),
+) -> dict[str, Any]:
     """``transport/link/tls/*`` entries for a router (listens; also connects to other routers) or a client.
 
     ``enable_mtls`` is needed on both sides: the router then requires a client certificate, and a client
-    only presents its certificate when it is set.
+    only presents its certificate when it is set. A session that listens (a router; a peer with listen
+    endpoints: ``listens``, default ``role == "router"``) also gets the listen certificate and the protocol
+    whitelist ``protocols`` (``["tls"]``: nothing but TLS is accepted).
     """
     entries: dict[str, Any] = {
         f"{TLS_PREFIX}/root_ca_certificate": files.root_ca,
@@ -150,18 +169,24 @@ def tls_entries(files: TlsFiles, role: Role, *, verify_name_on_connect: bool = T
         f"{TLS_PREFIX}/connect_private_key": files.private_key,
         f"{TLS_PREFIX}/verify_name_on_connect": verify_name_on_connect,
     }
-    if role == "router":
+    if listens is None:
+        listens = role == "router"
+    if listens:
         entries[f"{TLS_PREFIX}/listen_certificate"] = files.certificate
         entries[f"{TLS_PREFIX}/listen_private_key"] = files.private_key
-        entries[PROTOCOLS_KEY] = ["tls"]
+        entries[PROTOCOLS_KEY] = list(dict.fromkeys(protocols))
     return entries
 
 
-def check_endpoints(field: str, endpoints: Iterable[str]) -> None:
-    """Raise SecurityError unless every endpoint is ``tls/…`` (a plain link would bypass the certificates)."""
-    plain = [e for e in endpoints if not e.startswith("tls/")]
+def check_endpoints(field: str, endpoints: Iterable[str], exempt: Iterable[str] = ()) -> None:
+    """Raise SecurityError unless every endpoint is ``tls/…`` or exempt (a plain link bypasses the certificates)."""
+    allowed_plain = set(exempt)
+    plain = [e for e in endpoints if not e.startswith("tls/") and e not in allowed_plain]
     if plain:
-        raise SecurityError(f"{field}: with zenoh.tls enabled every endpoint must be tls/HOST:PORT, got {plain}")
+        raise SecurityError(
+            f"{field}: with zenoh.tls enabled every endpoint must be tls/HOST:PORT "
+            f"(or in zenoh.tls.plain_endpoints), got {plain}"
+        )
 
 
 def check_files(files: TlsFiles, field: str = "zenoh.tls") -> None:
@@ -338,53 +363,88 @@ def key_matches(expr: str, key: str) -> bool:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# putting it together: entries for one session, a secured RobotConfig
+# putting it together: the entries of one session
 
 
 def security_entries(
-    tls: TlsSettings,
-    acl: AclSettings,
+    tls: TlsSection,
+    acl: AclSection,
     *,
-    process: str,
+    process: str | None,
     role: Role,
     robot_id: str,
     connect: Sequence[str] = (),
     listen: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """The zenoh entries for one session (empty with TLS off). Raises SecurityError on an unsafe mix."""
+    """The zenoh entries for one session (empty with TLS off). Raises SecurityError on an unsafe mix.
+
+    The configuration schema already refuses these mixes at load; they are checked again here because a
+    session can be given other endpoints than the configuration's (``zenoh_config(connect=...)``).
+    """
     if acl.enabled and not tls.enabled:
         raise SecurityError("zenoh.acl.enabled: the ACL identifies processes by certificate; enable zenoh.tls")
     if not tls.enabled:
         return {}
-    if role == "router":
-        check_endpoints("router.listen", listen)
-        check_endpoints("router.connect", connect)
-    else:
-        check_endpoints("zenoh.connect", connect)
-        check_endpoints("zenoh.listen", listen)
-    entries = tls_entries(tls_files(tls, process), role, verify_name_on_connect=tls.verify_name_on_connect)
+    if acl.enabled and tls.plain_endpoints:
+        raise SecurityError("zenoh.tls.plain_endpoints: expected none with zenoh.acl enabled")
+    prefix = "router" if role == "router" else "zenoh"
+    check_endpoints(f"{prefix}.connect", connect, tls.plain_endpoints)
+    check_endpoints(f"{prefix}.listen", listen, tls.plain_endpoints)
+    protocols = ["tls", *(endpoint_protocol(e) for e in (*listen, *connect) if not e.startswith("tls/"))]
+    entries = tls_entries(
+        tls_files(tls, process),
+        role,
+        verify_name_on_connect=tls.verify_name_on_connect,
+        listens=role == "router" or bool(listen),
+        protocols=protocols,
+    )
     if role == "router" and acl.enabled:
         entries[ACL_KEY] = access_control(robot_id, operators=acl.operators)
     return entries
 
 
-def secured(cfg: RobotConfig, tls: TlsSettings, acl: AclSettings, *, process: str, role: Role) -> RobotConfig:
-    """``cfg`` with the security entries of ``process`` merged into ``[zenoh.extra]`` (its own keys win)."""
+def session_entries(
+    cfg: RobotConfig, *, process: str | None, role: Role, connect: Sequence[str], listen: Sequence[str]
+) -> dict[str, Any]:
+    """What :func:`runtime.session.zenoh_config` inserts for one session: :func:`security_entries` of
+    ``[zenoh.tls]``/``[zenoh.acl]``, after checking that the PEM files can be read (so a missing or
+    unreadable key is a configuration error at start, exit code 2, naming the field and the path)."""
+    z = cfg.zenoh
+    entries = security_entries(
+        z.tls, z.acl, process=process, role=role, robot_id=cfg.robot.id, connect=connect, listen=listen
+    )
+    if z.tls.enabled:
+        check_files(tls_files(z.tls, process))
+    return entries
+
+
+def secured(cfg: RobotConfig, tls: TlsSection, acl: AclSection, *, process: str, role: Role) -> RobotConfig:
+    """``cfg`` with ``[zenoh.tls]``/``[zenoh.acl]`` replaced, for a session of ``process`` in ``role``.
+
+    The identity is resolved to ``process``'s certificate name (so the result works whatever name the
+    session is opened with), the whole configuration is validated again by the schema, and the entries
+    and PEM files are checked as at a session's start.
+    """
+    if tls.enabled and not tls.identity:
+        tls = msgspec.structs.replace(tls, identity=identity_of(process, tls))
     if role == "router":
         connect, listen = cfg.router.connect, cfg.router.listen
     else:
         connect, listen = cfg.zenoh.connect, cfg.zenoh.listen
-    entries = security_entries(
-        tls, acl, process=process, role=role, robot_id=cfg.robot.id, connect=connect, listen=listen
-    )
+    security_entries(tls, acl, process=process, role=role, robot_id=cfg.robot.id, connect=connect, listen=listen)
+    data = msgspec.to_builtins(cfg)
+    data["zenoh"]["tls"], data["zenoh"]["acl"] = msgspec.to_builtins(tls), msgspec.to_builtins(acl)
+    try:
+        out = msgspec.convert(data, RobotConfig)
+    except msgspec.ValidationError as e:
+        raise SecurityError(str(e)) from None
     if tls.enabled:
         check_files(tls_files(tls, process))
-    zenoh = msgspec.structs.replace(cfg.zenoh, extra={**entries, **cfg.zenoh.extra})
-    return msgspec.structs.replace(cfg, zenoh=zenoh)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------------
-# rendering: TOML values for --config files, --set arguments and the router's environment file
+# rendering: TOML values for --config files and --set arguments
 
 
 def toml_value(value: Any) -> str:
@@ -407,7 +467,7 @@ def toml_value(value: Any) -> str:
 
 
 def extra_toml(entries: Mapping[str, Any]) -> str:
-    """A ``[zenoh.extra]`` table for a ``--config`` file."""
+    """A ``[zenoh.extra]`` table for a ``--config`` file (the escape hatch)."""
     lines = ["[zenoh.extra]"] + [f"{json.dumps(k)} = {toml_value(v)}" for k, v in entries.items()]
     return "\n".join(lines) + "\n"
 
@@ -422,54 +482,40 @@ def set_arguments(entries: Mapping[str, Any]) -> list[str]:
     return out
 
 
-def router_environment(acl: Mapping[str, Any]) -> str:
-    """The router's environment file: ``RHEX_ACCESS_CONTROL='<inline table>'`` (systemd ``${…}``, one word)."""
-    text = toml_value(acl)
-    if "'" in text or "\n" in text:
-        raise ValueError("the ACL contains a quote or newline; it cannot go in a single-quoted environment value")
-    return f"{ROUTER_ENV_VAR}='{text}'\n"
+def unit_arguments(process: str, cert_dir: str = "%d") -> list[str]:
+    """The ``--set`` arguments of a systemd unit: its certificates are in ``cert_dir`` (``%d``, the unit's
+    credentials directory, where ``LoadCredential=`` put them) under its process's certificate name.
+
+    Everything else (TLS and ACL on, the endpoints) is in robot.toml. The identity is given explicitly, so the
+    unit names the credentials it loads whatever name the process opens its session with.
+    """
+    return [f"--set=zenoh.tls.cert_dir={cert_dir}", f"--set=zenoh.tls.identity={identity_of(process)}"]
 
 
 # ---------------------------------------------------------------------------------------------------------
 # python -m runtime.security
 
 
-def _robot_id(args: argparse.Namespace) -> str:
-    if args.robot_id:
-        return str(args.robot_id)
-    return load_config(args.config).robot.id
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m runtime.security", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
     p_acl = sub.add_parser("acl", help="print the router's access_control table as JSON")
-    p_env = sub.add_parser("router-env", help="write the router's environment file (ACL for --set)")
-    p_args = sub.add_parser("args", help="print the --set arguments that give a process its TLS identity")
-    for p in (p_acl, p_env):
-        p.add_argument("--config", default=None, help="robot.toml (for [robot] id)")
-        p.add_argument("--robot-id", default=None, help="robot id (instead of --config)")
-        p.add_argument("--operator", action="append", default=None, help="operator CN (repeatable)")
-    p_env.add_argument("--out", required=True, help="file to write (replaced atomically)")
+    p_acl.add_argument("--config", default=None, help="robot.toml (for [robot] id and [zenoh.acl] operators)")
+    p_acl.add_argument("--robot-id", default=None, help="robot id (instead of the configuration's)")
+    p_acl.add_argument("--operator", action="append", default=None, help="operator CN (repeatable)")
+    p_args = sub.add_parser("args", help="print the --set arguments a systemd unit gives its process")
     p_args.add_argument("process")
-    p_args.add_argument("--cert-dir", default="/etc/rhex-servo/certs")
-    p_args.add_argument("--router", action="store_true", help="the router's (listen) entries")
+    p_args.add_argument("--cert-dir", default="%d", help="where the unit's certificates are (default: %%d)")
     args = parser.parse_args(argv)
     try:
         if args.cmd == "args":
-            tls = TlsSettings(enabled=True, cert_dir=args.cert_dir)
-            role: Role = "router" if args.router else "client"
-            for a in set_arguments(tls_entries(tls_files(tls, args.process), role)):
+            for a in unit_arguments(args.process, args.cert_dir):
                 sys.stdout.write(a + "\n")
             return 0
-        acl = access_control(_robot_id(args), operators=tuple(args.operator or (OPERATOR,)))
-        if args.cmd == "acl":
-            sys.stdout.write(json.dumps(acl, indent=2) + "\n")
-            return 0
-        out = Path(args.out)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(router_environment(acl), encoding="utf-8")
-        os.replace(tmp, out)
+        cfg = load_config(args.config)
+        operators = tuple(args.operator) if args.operator else cfg.zenoh.acl.operators
+        acl = access_control(args.robot_id or cfg.robot.id, operators=operators)
+        sys.stdout.write(json.dumps(acl, indent=2) + "\n")
         return 0
     except (ConfigError, keys.KeyLayoutError, OSError, ValueError) as e:
         sys.stderr.write(f"python -m runtime.security: {e}\n")

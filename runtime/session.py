@@ -3,7 +3,9 @@
 Multicast scouting stays off unless configured; the link lease makes hung peers visible; the connect retry
 lets a client survive a router restart (zenoh re-establishes the session and re-declares everything). A
 client started before its router retries in short attempts until ``connect_timeout_s``, so a stop request is
-honoured meanwhile.
+honoured meanwhile. With ``[zenoh.tls]`` on, the session presents the certificate of its process (the
+``process`` argument, or ``[zenoh.tls] identity``) and the router's session applies ``[zenoh.acl]``
+(runtime/security.py); unreadable PEM files are a configuration error before anything is opened.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Any
 
 import zenoh
 
+from runtime import security
 from runtime.config import ConfigError, RobotConfig
 from runtime.logs import StructLogger
 
@@ -27,12 +30,19 @@ class SessionError(RuntimeError):
 def zenoh_config(
     cfg: RobotConfig,
     *,
+    process: str | None = None,
     mode: str | None = None,
     connect: tuple[str, ...] | None = None,
     listen: tuple[str, ...] | None = None,
     connect_timeout_ms: int | None = None,
 ) -> zenoh.Config:
-    """The zenoh 1.x configuration for one session from ``[zenoh]`` (and ``[router]`` in router mode)."""
+    """The zenoh 1.x configuration for one session from ``[zenoh]`` (and ``[router]`` in router mode).
+
+    ``process`` names the process the session belongs to: with ``[zenoh.tls]`` on it picks the certificate
+    (unless ``[zenoh.tls] identity`` does); the router's session (``mode="router"``) also gets the ACL.
+    Order: our settings, then the TLS/ACL entries, then ``[zenoh.extra]`` (the escape hatch wins).
+    Raises ConfigError (SecurityError) naming the field for an unsafe mix or an unreadable PEM file.
+    """
     z = cfg.zenoh
     mode = mode or z.mode
     if mode == "router":
@@ -66,6 +76,9 @@ def zenoh_config(
         ("listen/timeout_ms", 0),
         ("listen/exit_on_failure", True),
         ("transport/shared_memory/enabled", z.shared_memory),
+        *security.session_entries(
+            cfg, process=process, role="router" if mode == "router" else "client", connect=connect, listen=listen
+        ).items(),
         *z.extra.items(),
     ]
     for path, value in entries:
@@ -79,15 +92,20 @@ def zenoh_config(
 def open_session(
     cfg: RobotConfig,
     *,
+    process: str | None = None,
     mode: str | None = None,
     should_stop: Callable[[], bool] = lambda: False,
     log: StructLogger | None = None,
 ) -> zenoh.Session:
-    """Open a session; a client retries for ``connect_timeout_s``, in 0.5 s attempts so a stop is seen."""
+    """Open a session; a client retries for ``connect_timeout_s``, in 0.5 s attempts so a stop is seen.
+
+    ``process`` as for :func:`zenoh_config`. A ConfigError (bad settings, unreadable PEM file) is raised at
+    the first attempt, never retried.
+    """
     mode = mode or cfg.zenoh.mode
     if mode != "client":
         try:
-            return zenoh.open(zenoh_config(cfg, mode=mode))
+            return zenoh.open(zenoh_config(cfg, process=process, mode=mode))
         except zenoh.ZError as e:
             raise SessionError(f"zenoh {mode} session: {e}") from None
     deadline = time.monotonic() + cfg.zenoh.connect_timeout_s
@@ -95,7 +113,7 @@ def open_session(
     while True:
         attempt_ms = max(50, min(500, int((deadline - time.monotonic()) * 1000)))
         try:
-            return zenoh.open(zenoh_config(cfg, mode=mode, connect_timeout_ms=attempt_ms))
+            return zenoh.open(zenoh_config(cfg, process=process, mode=mode, connect_timeout_ms=attempt_ms))
         except zenoh.ZError as e:
             attempts += 1
             text = str(e)

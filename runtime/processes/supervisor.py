@@ -86,8 +86,9 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
     """SupervisorParams from ``[supervisor]`` and ``[gait]``; the goal tolerances etc. keep the core's defaults.
 
     ``f1_timeout_s`` is the minimum time on f₁ before a return to f̄₂ (§IV-A.4, "a fixed amount of time"),
-    ``emergency_after_s`` the standstill before rotating in place (§IV-A.3); ``edge_*``, ``actuation_lag_s`` and
-    ``settle_dwell_s`` as in SupervisorParams (slowing at the edge of Q, latency compensation, settling).
+    ``emergency_after_s`` the standstill before rotating in place (§IV-A.3); ``edge_*``, ``actuation_lag_s``,
+    ``pose_filter_gain`` and ``settle_dwell_s`` as in SupervisorParams (slowing at the edge of Q, latency
+    compensation, the pose filter, settling).
     """
     s = cfg.supervisor
     experimental = ExperimentalParams(
@@ -107,6 +108,7 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
         edge_guard_rad=s.edge_guard_rad,
         actuation_lag_s=s.actuation_lag_s,
         settle_dwell_s=s.settle_dwell_s,
+        pose_filter_gain=s.pose_filter_gain,
         experimental=experimental,
     )
 

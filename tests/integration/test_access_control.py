@@ -75,13 +75,13 @@ class SecureNet:
 
     def config(self, process: str, *, identity: str = "", cert_dir: Path | None = None) -> RobotConfig:
         """A client's configuration: our CA as root, the certificate of ``identity`` (default: the process)."""
-        tls = security.TlsSettings(
+        tls = security.tls_settings(
             enabled=True,
             cert_dir=str(cert_dir or self.pki.own),
             root_ca=str(self.pki.own / "ca.pem"),
             identity=identity,
         )
-        return security.secured(self.base, tls, security.AclSettings(), process=process, role="client")
+        return security.secured(self.base, tls, security.acl_settings(), process=process, role="client")
 
     def denied(self) -> collections.Counter[tuple[str, str, str, str]]:
         """(certificate CN, message, flow, key) → how many messages the router denied so far (its ACL log)."""
@@ -114,17 +114,12 @@ def net(tmp_path: Path, pki: Pki) -> Iterator[SecureNet]:
     base_path = tmp_path / "robot.toml"
     base_path.write_text(text)
     base = load_config(base_path)
-    router_tls = security.TlsSettings(enabled=True, cert_dir=str(pki.own))
-    entries = security.security_entries(
-        router_tls,
-        security.AclSettings(enabled=True),
-        process="router",
-        role="router",
-        robot_id=ROBOT,
-        listen=base.router.listen,
-    )
+    # The router's own settings: the typed sections as deploy/etc/rhex-servo/robot.toml has them, and the
+    # certificate name as its unit gives it (--set zenoh.tls.identity=router).
     router_path = tmp_path / "router.toml"
-    router_path.write_text(text + "\n" + security.extra_toml(entries))
+    tls = f'enabled = true\ncert_dir = {json.dumps(str(pki.own))}\nidentity = "router"'
+    router_path.write_text(f"{text}\n[zenoh.tls]\n{tls}\n\n[zenoh.acl]\nenabled = true\n")
+    assert load_config(router_path).zenoh.acl.enabled
     router = _start_router(router_path, tmp_path)
     try:
         yield SecureNet(port, base, router, pki)
@@ -402,30 +397,29 @@ def test_acl_matches_the_declared_io_of_every_process() -> None:
 def test_unsafe_or_broken_settings_are_refused_naming_the_field(tmp_path: Path, pki: Pki) -> None:
     """Offline: what security.py refuses before any session is opened (a configuration error, exit code 2)."""
     base = load_config(None, ["zenoh.connect=['tls/127.0.0.1:7447']", "router.listen=['tls/127.0.0.1:7447']"])
-    tls = security.TlsSettings(enabled=True, cert_dir=str(pki.own))
+    tls = security.tls_settings(enabled=True, cert_dir=str(pki.own))
+    off, acl_on = security.tls_settings(), security.acl_settings(enabled=True)
     with pytest.raises(security.SecurityError, match=r"^zenoh\.acl\.enabled: .*enable zenoh\.tls"):
-        security.secured(base, security.TlsSettings(), security.AclSettings(enabled=True), process="x", role="router")
+        security.secured(base, off, acl_on, process="x", role="router")
     plain = load_config(None, ["zenoh.connect=['tcp/127.0.0.1:7447']"])
     with pytest.raises(
-        security.SecurityError, match=r"^zenoh\.connect: .*tls/HOST:PORT, got \['tcp/127\.0\.0\.1:7447'\]"
+        security.SecurityError, match=r"^zenoh\.connect: .*tls/HOST:PORT.*, got \['tcp/127\.0\.0\.1:7447'\]"
     ):
-        security.secured(plain, tls, security.AclSettings(), process="vision", role="client")
+        security.secured(plain, tls, security.acl_settings(), process="vision", role="client")
     with pytest.raises(security.SecurityError, match=r"^router\.listen: "):
-        security.secured(load_config(), tls, security.AclSettings(enabled=True), process="router", role="router")
-    missing = security.TlsSettings(enabled=True, cert_dir=str(tmp_path))
+        security.secured(load_config(), tls, acl_on, process="router", role="router")
+    missing = security.tls_settings(enabled=True, cert_dir=str(tmp_path))
     with pytest.raises(security.SecurityError, match=rf"^zenoh\.tls\.root_ca: cannot read {tmp_path}/ca\.pem"):
-        security.secured(base, missing, security.AclSettings(), process="vision", role="client")
+        security.secured(base, missing, security.acl_settings(), process="vision", role="client")
     (tmp_path / "ca.pem").write_text("not a certificate\n")
     with pytest.raises(security.SecurityError, match=r"^zenoh\.tls\.root_ca: .* is not a PEM file"):
-        security.secured(base, missing, security.AclSettings(), process="vision", role="client")
+        security.secured(base, missing, security.acl_settings(), process="vision", role="client")
     with pytest.raises(security.SecurityError, match=r"operators: \['vision'\] are process names"):
         security.access_control(ROBOT, operators=("vision",))
-    assert (
-        security.security_entries(
-            security.TlsSettings(), security.AclSettings(), process="vision", role="client", robot_id=ROBOT
-        )
-        == {}
-    )  # TLS off: nothing changes
-    ok = security.secured(base, tls, security.AclSettings(), process="goal", role="client")
-    assert ok.zenoh.extra["transport/link/tls/connect_certificate"] == str(pki.own / "operator.pem")
-    assert isinstance(ok, RobotConfig) and "access_control" not in ok.zenoh.extra
+    nothing = security.security_entries(off, security.acl_settings(), process="vision", role="client", robot_id=ROBOT)
+    assert nothing == {}  # TLS off: nothing changes
+    ok = security.secured(base, tls, security.acl_settings(), process="goal", role="client")
+    assert ok.zenoh.tls.identity == "operator" and ok.zenoh.extra == {}
+    entries = security.session_entries(ok, process=None, role="client", connect=ok.zenoh.connect, listen=())
+    assert entries["transport/link/tls/connect_certificate"] == str(pki.own / "operator.pem")
+    assert "access_control" not in entries

@@ -14,8 +14,9 @@ The namespaces are held by two ``unshare --net`` processes (bounded ``sleep``), 
 /run/netns and nothing survives the test: the veth pair disappears with its namespaces. Processes enter a
 namespace with ``nsenter --net=/proc/PID/ns/net`` (it execs, so the PID is the process's). The routers link
 over mutual TLS with certificates from ``deploy/make-certs.sh`` (onboard ``router`` with the SAN
-IP:10.77.0.1, ground ``ground``), the entries built by ``runtime.security.tls_entries``. The test's own
-observer sessions reach each router through a Unix socket (it crosses network namespaces).
+IP:10.77.0.1, ground ``ground``), configured by ``[zenoh.tls]`` given to each router with ``--set``; their local
+endpoints stay plain (``[zenoh.tls] plain_endpoints``). The test's own observer sessions reach each router
+through a Unix socket (it crosses network namespaces).
 
 The test: the operator's ``rhex-servo goal`` at the ground station starts the run onboard; control/state and
 sim/truth arrive at the ground station (``rhex-servo echo`` there and an observer on the ground router);
@@ -141,26 +142,39 @@ def two_namespaces() -> Iterator[tuple[Namespace, Namespace]]:
 
 def make_certs(out: Path) -> Path:
     """CA + onboard router (SAN IP:10.77.0.1) + ground router certificates, by deploy/make-certs.sh."""
-    run(["sh", str(REPO / "deploy" / "make-certs.sh"), "--out", str(out), "--router-san", f"IP:{ONBOARD_IP}",
-         "router", "ground"], timeout_s=60.0)
+    run(
+        [
+            "sh",
+            str(REPO / "deploy" / "make-certs.sh"),
+            "--out",
+            str(out),
+            "--router-san",
+            f"IP:{ONBOARD_IP}",
+            "router",
+            "ground",
+        ],
+        timeout_s=60.0,
+    )
     return out
 
 
-def link_tls(certs: Path, identity: str, *, listens: bool) -> dict[str, Any]:
-    """The zenoh entries of a router's mutual-TLS link to the other host (runtime.security.tls_entries).
+def link_tls(certs: Path, identity: str, plain: Sequence[str]) -> list[str]:
+    """``--set`` settings of a router whose link to the other host is mutual TLS (``[zenoh.tls]``).
 
     Local links stay plain inside each namespace (tcp/127.0.0.1, and the Unix socket of the test's observer):
-    only the link between the hosts is TLS, so the protocol whitelist of a TLS-only router is left out.
+    only the link between the hosts is TLS, so they are listed in ``plain_endpoints`` (no ACL here).
     """
-    files = security.TlsFiles(str(certs / "ca.pem"), str(certs / f"{identity}.pem"), str(certs / f"{identity}.key"))
-    security.check_files(files)
-    entries = security.tls_entries(files, "router" if listens else "client")
-    entries.pop(security.PROTOCOLS_KEY, None)
-    return entries
+    return [
+        "zenoh.tls.enabled=true",
+        f"zenoh.tls.cert_dir={certs}",
+        f"zenoh.tls.identity={identity}",
+        f"zenoh.tls.plain_endpoints={security.toml_value(list(plain))}",
+    ]
 
 
-def ground_config(path: Path, port: int, sock: str, certs: Path) -> Path:
-    """robot.toml of the ground station: its router links to the robot's over mTLS; its tools are clients."""
+def ground_config(path: Path, port: int, sock: str) -> Path:
+    """robot.toml of the ground station: its router links to the robot's (over mTLS: :func:`link_tls`, given
+    to the router only); its tools are plain clients of it."""
     path.write_text(f"""
 [robot]
 id = "{ROBOT}"
@@ -174,7 +188,6 @@ connect_timeout_s = 10.0
 retry_initial_s = 0.05
 retry_max_s = 0.25
 
-{security.extra_toml(link_tls(certs, "ground", listens=False))}
 [router]
 listen = ["tcp/127.0.0.1:{port}", "unixsock-stream/{sock}"]
 connect = ["tls/{ONBOARD_IP}:{LINK_PORT}"]
@@ -218,19 +231,21 @@ def test_onboard_loop_runs_while_telemetry_reaches_the_ground_and_survives_a_lin
                 observer_endpoints=(f"unixsock-stream/{onboard_sock}",),
             )
         )
+        local = (f"tcp/127.0.0.1:{graph.port}", f"unixsock-stream/{onboard_sock}")
         graph.spec.router_overrides = (
-            f'router.listen=["tcp/127.0.0.1:{graph.port}", "unixsock-stream/{onboard_sock}", '
-            f'"tls/{ONBOARD_IP}:{LINK_PORT}"]',
-            *(f"zenoh.extra.{k}={security.toml_value(v)}" for k, v in link_tls(certs, "router", listens=True).items()),
+            f"router.listen={security.toml_value([*local, f'tls/{ONBOARD_IP}:{LINK_PORT}'])}",
+            *link_tls(certs, "router", local),
         )
         stack.callback(graph.close)
         t0 = time.monotonic()
         graph.start()
         # the ground station: its router (linked to the robot over mTLS), an echo subscriber, the operator
-        gcfg = ground_config(tmp_path / "ground.toml", ground_port, ground_sock, certs)
+        gcfg = ground_config(tmp_path / "ground.toml", ground_port, ground_sock)
         gdir = tmp_path / "ground"
         gdir.mkdir()
-        grouter = start_process("ground-router", ["router", "--config", str(gcfg)], gdir, prefix=ground.enter)
+        ground_local = (f"tcp/127.0.0.1:{ground_port}", f"unixsock-stream/{ground_sock}")
+        gsets = [a for o in link_tls(certs, "ground", ground_local) for a in ("--set", o)]
+        grouter = start_process("ground-router", ["router", "--config", str(gcfg), *gsets], gdir, prefix=ground.enter)
         stack.callback(grouter.notify.close)
         stack.callback(grouter.stop, 5.0)
         grouter.notify.wait_for("READY=1", 20.0)
@@ -240,16 +255,14 @@ def test_onboard_loop_runs_while_telemetry_reaches_the_ground_and_survives_a_lin
         stack.callback(gsession.close)
         gstate = Recorder(gsession, keys.CONTROL_STATE)
         gtruth = Recorder(gsession, keys.SIM_TRUTH)
-        echo = start_process("ground-echo", ["echo", "control/state", "--config", str(gcfg)], gdir,
-                             prefix=ground.enter)
+        echo = start_process("ground-echo", ["echo", "control/state", "--config", str(gcfg)], gdir, prefix=ground.enter)
         stack.callback(echo.notify.close)
         stack.callback(echo.stop, 5.0)
         gstate.wait_for(lambda s: s.mode == "idle", 20.0, what="the idle supervisor's state at the ground station")
         print(f"\ntwo hosts up in {time.monotonic() - t0:.1f} s")
 
         # the operator sets the goal from the ground station; the run starts onboard
-        goal = start_process("ground-goal", ["goal", *map(str, GOAL), "--config", str(gcfg)], gdir,
-                             prefix=ground.enter)
+        goal = start_process("ground-goal", ["goal", *map(str, GOAL), "--config", str(gcfg)], gdir, prefix=ground.enter)
         stack.callback(goal.notify.close)
         assert goal.wait(20.0) == 0, goal.stderr()[-2000:]
         reply = json.loads(goal.stdout().strip().splitlines()[-1])

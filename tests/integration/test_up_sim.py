@@ -66,10 +66,12 @@ RUN_DURATION_S = 60.0  # up's own bound from the goal being set
 RUN_TIMEOUT_S = 150.0  # ours, for the whole process (start-up and stop included)
 POSITION_TOL_M = 0.10
 HEADING_TOL_RAD = 0.15
-FINAL_POSITION_M = 0.04
-"""The supervisor settles within its 3 cm goal tolerance (by the estimate) before DONE; the truth is within this."""
-FINAL_HEADING_RAD = 0.05
-"""... and its 0.05 rad heading tolerance, standing still (SETTLE), so no turn overshoots it after DONE."""
+FINAL_POSITION_M = 0.045
+"""The supervisor declares DONE when the mean of its estimates while standing (SETTLE) is within its 3 cm goal
+tolerance; the truth is within that plus the estimate's own error at 1.6 m (~1 cm)."""
+FINAL_HEADING_RAD = 0.07
+"""... and within its 0.05 rad heading tolerance plus the estimate's error (~0.01-0.02 rad); it stands still
+before DONE, so no turn overshoots it afterwards (before SETTLE: up to 0.06 rad beyond the tolerance)."""
 RUNNING = ("router", "capture", "sim_robot", "driver", "vision", "pose", "supervisor", "telemetry")
 """The processes of ``up --sim --record``: every entry of keys.PROCESSES but the operator tool ``goal``."""
 

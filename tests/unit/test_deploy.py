@@ -32,8 +32,7 @@ ONBOARD = ("router", "capture", "vision", "pose", "supervisor", "driver", "telem
 BIN = "/opt/rhex-servo/bin/rhex-servo"
 
 HARDENING = {
-    "User": "rhex",
-    "Group": "rhex",
+    "Group": "rhex-servo",
     "NoNewPrivileges": "yes",
     "CapabilityBoundingSet": "",
     "ProtectSystem": "strict",
@@ -48,7 +47,7 @@ HARDENING = {
     "ProtectKernelTunables": "yes",
     "ProtectKernelModules": "yes",
     "ProtectControlGroups": "yes",
-    "RemoveIPC": "no",
+    "RemoveIPC": "yes",
 }
 
 
@@ -77,6 +76,11 @@ def parse_unit(path: Path) -> dict[str, dict[str, list[str]]]:
 def process_of(unit: Path) -> str:
     """rhex-servo-sim-robot.service → sim_robot (the process and certificate name)."""
     return unit.name.removeprefix("rhex-servo-").removesuffix(".service").replace("-", "_")
+
+
+def user_of(unit: Path) -> str:
+    """rhex-servo-sim-robot.service → rhex-sim-robot (the unit's own system user, deploy/sysusers.d)."""
+    return "rhex-" + unit.name.removeprefix("rhex-servo-").removesuffix(".service")
 
 
 @pytest.fixture(scope="module")
@@ -216,42 +220,60 @@ def test_exec_start_runs_the_process_with_its_certificate(unit: Path, tmp_path_f
     command = unit.name.removeprefix("rhex-servo-").removesuffix(".service")
     assert words[:4] == [BIN, command, "--config", "/etc/rhex-servo/robot.toml"]
     assert command in cli.COMMANDS
-    role: security.Role = "router" if name == "router" else "client"
-    tls = security.TlsSettings(enabled=True, cert_dir="%d")
-    expected = security.set_arguments(security.tls_entries(security.tls_files(tls, name), role))
+    expected = security.unit_arguments(name)
     assert words[4 : 4 + len(expected)] == expected  # exactly what runtime/security.py builds
-    creds = parse_unit(unit)["Service"]["LoadCredential"]
-    assert sorted(creds) == sorted(
+    assert expected == ["--set=zenoh.tls.cert_dir=%d", f"--set=zenoh.tls.identity={name}"]
+    assert not [w for w in words if "zenoh.extra" in w], "TLS and ACL come from [zenoh.tls]/[zenoh.acl] now"
+    svc = parse_unit(unit)["Service"]
+    assert sorted(svc["LoadCredential"]) == sorted(
         ["ca.pem:/etc/rhex-servo/certs/ca.pem"]
         + [f"{name}.{ext}:/etc/rhex-servo/certs/{name}.{ext}" for ext in ("pem", "key")]
     )
+    assert "ExecStartPre" not in svc and "EnvironmentFile" not in svc  # the router derives its ACL itself
     # What systemd would run, with %d = a credentials directory holding real certificates.
     cred_dir = tmp_path_factory.getbasetemp() / "credentials"
     if not cred_dir.exists():
         cred_dir = _credentials(tmp_path_factory.getbasetemp())
-    env = {"RHEX_ACCESS_CONTROL": "", "INVOCATION_ID": "0123456789abcdef0123456789abcdef"}
-    if name == "router":
-        env_file = tmp_path_factory.mktemp("run") / "security.env"
-        assert security.main(["router-env", "--config", str(ROBOT_TOML), "--out", str(env_file)]) == 0
-        var, _, value = env_file.read_text().strip().partition("=")
-        assert var == "RHEX_ACCESS_CONTROL" and value.startswith("'") and value.endswith("'")
-        env["RHEX_ACCESS_CONTROL"] = value[1:-1]
+    env = {"INVOCATION_ID": "0123456789abcdef0123456789abcdef"}
     argv = [re.sub(r"\$\{(\w+)\}", lambda m: env[m.group(1)], w.replace("%d", str(cred_dir))) for w in words]
     overrides = [a.removeprefix("--set=") for a in argv[4:] if a.startswith("--set=")]
     cfg = load_config(ROBOT_TOML, overrides)
-    extra = cfg.zenoh.extra
-    assert extra["transport/link/tls/connect_certificate"] == str(cred_dir / f"{name}.pem")
-    assert extra["transport/link/tls/enable_mtls"] is True
-    security.check_files(security.tls_files(security.TlsSettings(enabled=True, cert_dir=str(cred_dir)), name))
+    assert cfg.zenoh.tls.enabled and cfg.zenoh.acl.enabled and cfg.zenoh.extra == {}
+    assert cfg.zenoh.tls.cert_dir == str(cred_dir) and cfg.zenoh.tls.identity == name
+    role: security.Role = "router" if name == "router" else "client"
+    entries = security.session_entries(
+        cfg,
+        process=None,  # the unit names its certificate itself: no process name needed
+        role=role,
+        connect=cfg.router.connect if role == "router" else cfg.zenoh.connect,
+        listen=cfg.router.listen if role == "router" else (),
+    )
+    assert entries["transport/link/tls/connect_certificate"] == str(cred_dir / f"{name}.pem")
+    assert entries["transport/link/tls/connect_private_key"] == str(cred_dir / f"{name}.key")
+    assert entries["transport/link/tls/root_ca_certificate"] == str(cred_dir / "ca.pem")
+    assert entries["transport/link/tls/enable_mtls"] is True
     zenoh_config(cfg, mode="router" if name == "router" else None)  # zenoh accepts every entry
     if name == "router":
-        assert extra["access_control"] == security.access_control(cfg.robot.id)
-        assert extra["transport/link/protocols"] == ["tls"]
+        assert entries["access_control"] == security.access_control(cfg.robot.id)
+        assert entries["transport/link/protocols"] == ["tls"]
     else:
-        assert "access_control" not in extra
+        assert "access_control" not in entries
     assert all(e.startswith("tls/") for e in (*cfg.zenoh.connect, *cfg.router.listen))
     if name == "telemetry":
         assert "--record=/var/lib/rhex-servo/recordings/telemetry-${INVOCATION_ID}.rrd" in words
+
+
+def test_every_unit_runs_as_its_own_user_in_the_shared_group() -> None:
+    users = {u.name: parse_unit(u)["Service"]["User"] for u in SERVICES}
+    assert all(len(v) == 1 for v in users.values()), users
+    assert {n: v[0] for n, v in users.items()} == {u.name: user_of(u) for u in SERVICES}
+    assert len({v[0] for v in users.values()}) == len(SERVICES)  # no two units share a user
+    declared = {}
+    for line in (DEPLOY / "sysusers.d" / "rhex-servo.conf").read_text().splitlines():
+        fields = line.split()
+        if fields[:1] == ["u"]:
+            declared[fields[1]] = fields[2]
+    assert declared == {user_of(u): "-:rhex-servo" for u in SERVICES}  # primary group rhex-servo
 
 
 def test_robot_config_is_the_robot() -> None:
@@ -267,47 +289,120 @@ def _tree(root: Path) -> dict[str, int]:
     return {str(p.relative_to(root)): p.stat().st_mode & 0o777 for p in sorted(root.rglob("*"))}
 
 
+def _install(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["sh", str(DEPLOY / "install.sh"), *args], capture_output=True, text=True, timeout=120)
+
+
+KEYS = (*ONBOARD, "sim_robot")
+"""The processes whose units have a key of their own (operator's key is for a person: root only)."""
+
+
 def test_install_dry_run_changes_nothing_and_a_staged_install_is_idempotent(tmp_path: Path) -> None:
-    script = DEPLOY / "install.sh"
-    dry = subprocess.run(
-        ["sh", str(script), "--prefix", str(tmp_path / "dry"), "--dry-run"], capture_output=True, text=True, timeout=60
-    )
+    dry = _install("--prefix", str(tmp_path / "dry"), "--dry-run")
     assert dry.returncode == 0, dry.stderr
     assert not (tmp_path / "dry").exists()
     assert "+ python3 -m venv" in dry.stdout and "pip install" in dry.stdout and "make-certs.sh" in dry.stdout
+    assert f"+ systemd-sysusers --root={tmp_path / 'dry'} " in dry.stdout
+    assert f"+ systemd-tmpfiles --create --root={tmp_path / 'dry'} " in dry.stdout
     stage = tmp_path / "stage"
-    first = subprocess.run(
-        ["sh", str(script), "--prefix", str(stage), "--no-venv"], capture_output=True, text=True, timeout=60
-    )
+    first = _install("--prefix", str(stage), "--no-venv")
     assert first.returncode == 0, first.stderr
     tree = _tree(stage)
+    owned = os.geteuid() == 0  # as root, install.sh applies sysusers.d and tmpfiles.d to the staging root
+    key_mode = 0o400 if owned else 0o600
     expected_files = {
         **{f"etc/systemd/system/{u.name}": 0o644 for u in UNITS_DIR.iterdir()},
-        "etc/rhex-servo/robot.toml": 0o644,
+        "etc/rhex-servo/robot.toml": 0o640 if owned else 0o644,
         "etc/rhex-servo/certs/ca.pem": 0o644,
         "etc/rhex-servo/certs/ca.key": 0o600,
-        **{f"etc/rhex-servo/certs/{n}.pem": 0o644 for n in (*ONBOARD, "sim_robot", "operator")},
-        **{f"etc/rhex-servo/certs/{n}.key": 0o600 for n in (*ONBOARD, "sim_robot", "operator")},
+        **{f"etc/rhex-servo/certs/{n}.pem": 0o644 for n in (*KEYS, "operator")},
+        **{f"etc/rhex-servo/certs/{n}.key": key_mode for n in KEYS},
+        "etc/rhex-servo/certs/operator.key": 0o600,
         "usr/lib/tmpfiles.d/rhex-servo.conf": 0o644,
+        "usr/lib/sysusers.d/rhex-servo.conf": 0o644,
         "etc/systemd/network/80-can0.network": 0o644,
     }
     for path, mode in expected_files.items():
         assert tree.get(path) == mode, (path, oct(tree.get(path, 0)))
-    assert tree["etc/rhex-servo/certs"] == 0o700 and "etc/rhex-servo/calibration" in tree
+    assert tree["etc/rhex-servo/certs"] == (0o750 if owned else 0o700) and "etc/rhex-servo/calibration" in tree
     assert (stage / "etc/rhex-servo/robot.toml").read_bytes() == ROBOT_TOML.read_bytes()
     # a second run changes nothing and keeps the robot's own configuration and certificates
     robot = stage / "etc/rhex-servo/robot.toml"
     robot.write_text(robot.read_text().replace('id = "rhex1"', 'id = "rhex7"'))
     cert_before = (stage / "etc/rhex-servo/certs/supervisor.pem").read_bytes()
-    second = subprocess.run(
-        ["sh", str(script), "--prefix", str(stage), "--no-venv"], capture_output=True, text=True, timeout=60
-    )
+    passwd_before = (stage / "etc/passwd").read_text() if owned else ""
+    second = _install("--prefix", str(stage), "--no-venv")
     assert second.returncode == 0, second.stderr
     assert "made " not in second.stdout and "install -D" not in second.stdout
+    assert "Creating " not in second.stderr  # systemd-sysusers: every user already there
     assert 'id = "rhex7"' in robot.read_text()
     assert (stage / "etc/rhex-servo/robot.toml.dist").read_bytes() == ROBOT_TOML.read_bytes()
     assert (stage / "etc/rhex-servo/certs/supervisor.pem").read_bytes() == cert_before
     assert set(_tree(stage)) == set(tree) | {"etc/rhex-servo/robot.toml.dist"}
+    if owned:
+        assert (stage / "etc/passwd").read_text() == passwd_before
+
+
+def _accounts(root: Path) -> tuple[dict[str, tuple[int, int]], dict[int, set[str]]]:
+    """The staging root's users (name → uid, primary gid) and group members (gid → user names)."""
+    users = {}
+    for line in (root / "etc/passwd").read_text().splitlines():
+        name, _, uid, gid, *_ = line.split(":")
+        users[name] = (int(uid), int(gid))
+    members: dict[int, set[str]] = {}
+    for line in (root / "etc/group").read_text().splitlines():
+        _, _, gid, names = line.split(":")
+        members[int(gid)] = {n for n in names.split(",") if n}
+    return users, members
+
+
+def _may(path: Path, user: str, users: dict[str, tuple[int, int]], members: dict[int, set[str]], bit: int) -> bool:
+    """Whether ``user`` (not root) has permission ``bit`` (4 read, 1 search) on ``path`` by its mode bits."""
+    st = path.stat()
+    uid, gid = users[user]
+    groups = {gid} | {g for g, names in members.items() if user in names}
+    if st.st_uid == uid:
+        return bool(st.st_mode >> 6 & bit)
+    if st.st_gid in groups:
+        return bool(st.st_mode >> 3 & bit)
+    return bool(st.st_mode & bit)
+
+
+def _readers(path: Path, root: Path, users: dict[str, tuple[int, int]], members: dict[int, set[str]]) -> set[str]:
+    """The unit users that can read ``path``: read on the file and search on every directory above it."""
+    out = set()
+    for user in users:
+        dirs = [p for p in path.parents if p != root and root in p.parents]
+        if all(_may(d, user, users, members, 1) for d in dirs) and _may(path, user, users, members, 4):
+            out.add(user)
+    return out
+
+
+def test_each_units_key_is_readable_by_its_own_user_alone(tmp_path: Path) -> None:
+    """What install.sh sets (sysusers.d + make-certs.sh + tmpfiles.d), applied to a staging root and read back:
+    each unit's private key is readable by that unit's user and by no other unit; the certificates, the CA
+    and robot.toml by every unit; the CA's key and the operator's key by none."""
+    if os.geteuid() != 0:
+        pytest.skip("install.sh sets owners only as root (else the target's boot does): nothing to check here")
+    stage = tmp_path / "stage"
+    proc = _install("--prefix", str(stage), "--no-venv")
+    assert proc.returncode == 0, proc.stderr
+    users, members = _accounts(stage)
+    unit_users = {user_of(u) for u in SERVICES}
+    assert unit_users <= set(users)
+    units_only = {n: users[n] for n in unit_users}
+    certs = stage / "etc/rhex-servo/certs"
+    for unit in SERVICES:
+        key = certs / f"{process_of(unit)}.key"
+        assert _readers(key, stage, units_only, members) == {user_of(unit)}, key.name
+        assert key.stat().st_uid == users[user_of(unit)][0] and key.stat().st_mode & 0o777 == 0o400
+    for shared in (certs / "ca.pem", *(certs / f"{process_of(u)}.pem" for u in SERVICES), certs.parent / "robot.toml"):
+        assert _readers(shared, stage, units_only, members) == unit_users, shared.name
+    for secret in ("ca.key", "operator.key"):
+        assert _readers(certs / secret, stage, units_only, members) == set(), secret
+    # the check above can fail: a key left as make-certs.sh writes it (root, 0600) is nobody's
+    (certs / "vision.key").chmod(0o644)
+    assert _readers(certs / "vision.key", stage, units_only, members) == unit_users
 
 
 def test_certificates_have_the_process_names_and_the_router_its_addresses(tmp_path: Path) -> None:

@@ -144,12 +144,50 @@ def test_done_only_after_standing_still_inside_the_tolerances_for_the_dwell() ->
 def test_coasting_out_of_the_tolerances_while_settling_resumes_the_approach() -> None:
     sup = make(NEW)
     assert sup.step(seen((0.0, -1.6, 0.04), 0.0)).state == State.SETTLE
-    d = sup.step(seen((0.0, -1.6, 0.07), 0.1))  # the turn went on: heading error 0.07 > 0.05 rad
-    assert d.state == State.F1 and not d.stop
+    t = 0.0
+    d = None
+    while t < NEW.settle_dwell_s - 1 / 30:  # the turn went on: heading 0.07 > 0.05 rad, but < 2× the tolerance
+        t += 1 / 30
+        d = sup.step(seen((0.0, -1.6, 0.07), t))
+        assert d.state == State.SETTLE and d.stop  # judged on the mean, at the end of the dwell
+    d = sup.step(seen((0.0, -1.6, 0.07), NEW.settle_dwell_s + 1e-6))
+    assert d.state == State.F1 and not d.stop  # the mean stayed outside: resume the approach
     inside = (0.005, -1.605, 0.01)
-    assert sup.step(seen(inside, 0.2)).state == State.SETTLE  # back inside: settle again, the dwell from zero
-    assert sup.step(seen(inside, 0.2 + 0.9 * NEW.settle_dwell_s)).state == State.SETTLE
-    assert sup.step(seen(inside, 0.2 + NEW.settle_dwell_s + 1e-6)).state == State.DONE
+    assert sup.step(seen(inside, 1.0)).state == State.SETTLE  # back inside: settle again, the dwell from zero
+    assert sup.step(seen(inside, 1.0 + 0.9 * NEW.settle_dwell_s)).state == State.SETTLE
+    assert sup.step(seen(inside, 1.0 + NEW.settle_dwell_s + 1e-6)).state == State.DONE
+
+
+def test_clearly_coasting_out_leaves_settling_before_the_dwell_ends() -> None:
+    sup = make(NEW)
+    assert sup.step(seen((0.0, -1.6, 0.04), 0.0)).state == State.SETTLE
+    states = [sup.step(seen((0.0, -1.6, 0.15), k / 30)).state for k in range(1, 5)]  # 3× the heading tolerance
+    assert states[: NEW.settle_min_samples - 1] == [State.SETTLE] * (NEW.settle_min_samples - 1)
+    assert State.F1 in states and states.index(State.F1) == NEW.settle_min_samples - 1
+
+
+def test_settling_judges_the_mean_so_estimation_noise_does_not_restart_the_approach() -> None:
+    """Standing 2.5 m from the landmark the estimate scatters by a few cm, more than the 3 cm tolerance: the
+    mean of the samples decides. The rule before (every sample inside) restarts f₁ at the first outlier."""
+    goal = (0.0, -1.6, 0.0)
+    rng = np.random.default_rng(3)
+    noisy = [(0.012 + 0.025 * rng.standard_normal(), -1.6 + 0.01 * rng.standard_normal(),
+              0.02 * rng.standard_normal()) for _ in range(40)]  # fmt: skip
+    assert any(np.hypot(x - goal[0], y - goal[1]) > NEW.goal_position_tol_m for x, y, _ in noisy)
+    sup = make(NEW)
+    assert sup.step(seen((0.01, -1.6, 0.0), 0.0)).state == State.SETTLE
+    final = None
+    for k, q in enumerate(noisy, start=1):
+        final = sup.step(seen(q, k / 30)).state
+        if final != State.SETTLE:
+            break
+    assert final == State.DONE
+
+    def every_sample_rule(q: tuple[float, float, float]) -> bool:  # the rule before: one sample outside breaks it
+        return bool(np.hypot(q[0] - goal[0], q[1] - goal[1]) <= NEW.goal_position_tol_m
+                    and abs(q[2] - goal[2]) <= NEW.goal_heading_tol_rad)  # fmt: skip
+
+    assert not all(every_sample_rule(q) for q in noisy[: int(NEW.settle_dwell_s * 30) + 1])
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -212,3 +250,59 @@ def test_final_approach_converges_with_four_frames_of_latency(start: tuple[float
     position, heading = errors(q)
     assert emergencies == 0 and done_t is not None
     assert position <= NEW.goal_position_tol_m and heading <= NEW.goal_heading_tol_rad
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the pose filter
+
+
+def test_the_pose_filter_shrinks_the_scatter_of_a_standing_robot() -> None:
+    """K = 0.3 on white noise: std × sqrt(K / (2 − K)) ≈ 0.42; off (K = 1) control sees the raw scatter."""
+    rng = np.random.default_rng(5)
+    truth = (0.02, -2.5, 0.01)
+    raw, out = [], []
+    sup = make(replace(NEW, pose_filter_gain=0.3))
+    for k in range(600):
+        t = k / 30
+        q = (truth[0] + 0.03 * rng.standard_normal(), truth[1] + 0.05 * rng.standard_normal(), truth[2])
+        sup.sent(t, 0.0, 0.0)
+        f = sup.filtered(seen(q, t, frame_t=t))
+        raw.append(q)
+        out.append(f)
+    raw_a, out_a = np.asarray(raw)[100:], np.asarray(out)[100:]
+    ratio = out_a[:, :2].std(axis=0) / raw_a[:, :2].std(axis=0)
+    assert np.all(ratio < 0.55) and np.all(ratio > 0.3), ratio
+    assert np.allclose(out_a[:, :2].mean(axis=0), truth[:2], atol=0.01)  # no bias
+    off = make(NEW)
+    assert off.filtered(seen(raw[0], 0.0, frame_t=0.0)) == raw[0]
+
+
+def test_the_pose_filter_follows_a_walking_robot_by_dead_reckoning() -> None:
+    """Walking at 0.2 m/s while turning, with exact measurements: the filtered pose stays on the truth (the
+    prior is the previous estimate moved by the commands), where a plain low-pass would lag ~5 cm behind."""
+    cmd = (0.2, 0.3)
+    sup = make(replace(NEW, pose_filter_gain=0.3, actuation_lag_s=0.0))
+    q = (0.0, -2.5, 0.0)
+    worst = 0.0
+    for k in range(90):
+        t = k / 30
+        f = sup.filtered(seen(q, t, frame_t=t))
+        assert f is not None
+        worst = max(worst, float(np.hypot(f[0] - q[0], f[1] - q[1])))
+        sup.sent(t, *cmd)
+        q = predict_pose(q, [(t, *cmd)], t, t + 1 / 30)
+    assert worst < 1e-6
+
+
+def test_the_pose_filter_restarts_after_a_gap() -> None:
+    sup = make(replace(NEW, pose_filter_gain=0.3))
+    sup.filtered(seen((0.0, -2.5, 0.0), 0.0, frame_t=0.0))
+    assert sup.filtered(seen((0.1, -2.4, 0.1), 0.1, frame_t=0.1)) != (0.1, -2.4, 0.1)
+    late = NEW.pose_filter_max_gap_s + 0.2
+    assert sup.filtered(seen((0.3, -2.2, 0.2), late, frame_t=late)) == (0.3, -2.2, 0.2)
+
+
+def test_pose_filter_gain_is_checked() -> None:
+    for gain in (0.0, 1.5, float("nan")):
+        with pytest.raises(ControlError, match="pose_filter_gain"):
+            replace(NEW, pose_filter_gain=gain)
