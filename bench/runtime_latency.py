@@ -21,16 +21,17 @@ differ only by the publish; for the simulated camera the capture stamp is the tr
 is the rendering, which stands in for the camera's exposure and readout.
 
 Matching a CAN frame to its command: the driver sends GAIT_CMD at once when the command changes (rate
-limit ``[driver] max_command_rate_hz``, raised here to the camera rate so that it does not add a wait) and
+limit ``[driver] max_command_rate_hz``, raised here to twice the camera rate so that it does not add a wait) and
 refreshes unchanged ones; so every command whose (gait, speed, turn rate) differs from the previous one is
 matched with the first GAIT_CMD frame after it carrying exactly its values (1 mm/s, 1 mrad/s resolution).
 The robot is kept moving by alternating the goal between two poses whenever the supervisor reports DONE.
 "Sustained" means bearings, poses and commands all arrive at ≥ 95 % of the camera rate.
 
 Scheduling is as deployed: the control path (router, capture, vision, pose, supervisor, driver) at SCHED_FIFO
-20 (``[runtime] realtime_priority``, runtime.scheduling), everything else at normal priority; the table says
-what each process actually got (a process that may not use SCHED_FIFO says so and runs normally).
-``--normal-priority`` measures the graph with every process at normal priority, for comparison.
+20 (``[runtime] realtime_priority``, runtime.scheduling), everything else at normal priority, and the router
+holding a PM QoS CPU latency request of 0 µs (``[runtime] cpu_dma_latency_us``); the table says what each
+process actually got (a process that may not use SCHED_FIFO says so and runs normally).
+``--normal-priority`` and ``--no-pm-qos`` measure without either, for comparison.
 
 The sniffer needs the bus, so the benchmark re-runs itself inside a private network namespace (as the tests
 do) unless vcan0 is present. Figures go to stdout (a table) and, with ``--json FILE``, to a file. Not a test.
@@ -60,6 +61,7 @@ GOALS = ((0.0, -1.6, 0.0), (0.2, -2.5, 0.1))
 START = (0.3, -2.8, 0.2)
 SUSTAINED = 0.95
 DEPLOYED_PRIORITY = 20  # [runtime] realtime_priority in deploy/etc/rhex-servo/robot.toml
+DEPLOYED_CPU_LATENCY_US = 0  # [runtime] cpu_dma_latency_us there
 HOPS = (
     "capture → frame",
     "frame → bearings",
@@ -213,7 +215,7 @@ def measure(
         sys.executable, "-m", "runtime.cli", "up", "--sim", "--headless", "--keep-running",
         "--duration", str(duration), "--port", str(port), "--start", *map(str, START),
         "--set", f"driver.can_port={can_port}", "--set", f"capture.rate_hz={rate_hz}",
-        "--set", f"driver.max_command_rate_hz={command_rate_hz or max(50.0, rate_hz)}",
+        "--set", f"driver.max_command_rate_hz={command_rate_hz or max(50.0, 2 * rate_hz)}",
         "--set", f"sim_robot.truth_rate_hz={max(30.0, rate_hz)}",
         "--run-dir", str(workdir / f"logs-{rate_hz:g}"),
         *(a for o in overrides for a in ("--set", o)),
@@ -361,7 +363,9 @@ def scheduling_of(log_dir: Path) -> dict[str, str]:
             except json.JSONDecodeError:
                 continue
             if "scheduling" in event:
-                out[str(event.get("process", path.stem))] = str(event["scheduling"])
+                held = str(event.get("cpu_latency", ""))
+                extra = f" + {held}" if held and held != "cpu_dma_latency off" else ""
+                out[str(event.get("process", path.stem))] = str(event["scheduling"]) + extra
     return out
 
 
@@ -405,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         default=None,
         metavar="HZ",
-        help="[driver] max_command_rate_hz (default: max(50, camera rate)); a changed command waits up to 1/HZ",
+        help="[driver] max_command_rate_hz (default: max(50, 2 × camera rate)); a changed command waits up to 1/HZ",
     )
     parser.add_argument(
         "--set",
@@ -424,6 +428,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="leave every process at normal priority (default: SCHED_FIFO 20 for the control path, as deployed)",
     )
+    parser.add_argument(
+        "--no-pm-qos",
+        action="store_true",
+        help="no PM QoS CPU latency request (default: the router holds cpu_dma_latency 0 us, as deployed)",
+    )
     args = parser.parse_args(argv)
     sys.path.insert(0, str(REPO))
     from runtime import netns
@@ -438,7 +447,8 @@ def main(argv: list[str] | None = None) -> int:
         return subprocess.run(inner, cwd=REPO, env=netns.private_netns_env(), check=False).returncode
     rates = [float(r) for r in args.rates.split(",") if r.strip()]
     priority = 0 if args.normal_priority else DEPLOYED_PRIORITY
-    overrides = (f"runtime.realtime_priority={priority}", *args.set)
+    pm_qos = -1 if args.no_pm_qos else DEPLOYED_CPU_LATENCY_US
+    overrides = (f"runtime.realtime_priority={priority}", f"runtime.cpu_dma_latency_us={pm_qos}", *args.set)
     results = []
     with tempfile.TemporaryDirectory(prefix="rhex-bench-") as tmp:
         for rate in rates:

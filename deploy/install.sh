@@ -104,6 +104,7 @@ for unit in "$here"/systemd/*.service "$here"/systemd/*.target; do
     put "$unit" "$units/$(basename "$unit")" 0644
 done
 put "$here/tmpfiles.d/rhex-servo.conf" "$prefix/usr/lib/tmpfiles.d/rhex-servo.conf" 0644
+put "$here/udev/70-rhex-servo.rules" "$prefix/etc/udev/rules.d/70-rhex-servo.rules" 0644
 if [ -f "$prefix/etc/systemd/network/80-can0.network" ]; then
     say "kept $prefix/etc/systemd/network/80-can0.network"
 else
@@ -139,6 +140,10 @@ fi
 # 7. tell systemd
 if [ "$live" = 1 ] && [ -d /run/systemd/system ]; then
     run systemctl daemon-reload
+    if command -v udevadm >/dev/null 2>&1; then  # the group of /dev/cpu_dma_latency now, not at next boot
+        run udevadm control --reload
+        run udevadm trigger --name-match=cpu_dma_latency
+    fi
     say "done. Calibrate (rhex-servo calibrate), then: systemctl enable --now rhex-servo.target"
 else
     say "done (systemd not running here, or --prefix: no daemon-reload)"

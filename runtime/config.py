@@ -203,6 +203,8 @@ class RuntimeSection(_Section, frozen=True):
     realtime_priority: Annotated[int, Meta(ge=0, le=99)]
     """SCHED_FIFO priority of the processes in ``realtime_processes``; 0 leaves them at normal priority."""
     realtime_processes: tuple[Name, ...]
+    cpu_dma_latency_us: Annotated[int, Meta(ge=-1, le=10_000_000)]
+    """PM QoS CPU latency the router holds open on /dev/cpu_dma_latency; -1: none (runtime.scheduling)."""
 
 
 class RouterSection(_Section, frozen=True):

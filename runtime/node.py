@@ -141,6 +141,7 @@ class Node:
         self._handle_signals = handle_signals
         self._stop = threading.Event()
         self.scheduling = scheduling.SchedulingResult("normal", 0, sys.getswitchinterval())
+        self._latency = scheduling.LatencyRequest(None, -1, None)
         self._ready = False
         self._heartbeat_ns: int | None = None
         self._healthy = True
@@ -190,6 +191,9 @@ class Node:
         )  # before the session: zenoh's threads inherit the policy
         if self.scheduling.problem:
             self.log.warning("real-time scheduling not applied", problem=self.scheduling.problem)
+        self._latency = scheduling.hold_cpu_latency(self.name, rt.cpu_dma_latency_us)
+        if self._latency.problem:
+            self.log.warning("CPU latency request not held", problem=self._latency.problem)
         try:
             self._session = open_session(
                 self.config,
@@ -214,6 +218,7 @@ class Node:
             zid=str(self._session.zid()),
             routers=[str(z) for z in self._session.info.routers_zid()],
             scheduling=self.scheduling.describe(),
+            cpu_latency=self._latency.describe(),
         )
         return self
 
@@ -255,6 +260,7 @@ class Node:
             self._session.close()
             self._session = None
         self.notifier.close()
+        self._latency.close()
         self._restore_signals()
         self.log.info("stopped", reason=self.stop_reason, exit_code=self.exit_code)
 

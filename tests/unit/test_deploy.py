@@ -157,6 +157,7 @@ def test_security_exposure_is_low(verify_root: Path) -> None:
         m = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", proc.stdout)
         assert m, proc.stdout + proc.stderr
         scores[unit.name] = float(m.group(1))
+    print(f"\nexposure: {scores}")
     assert max(scores.values()) <= 2.0, scores  # systemd's scale: 0 = locked down, 10 = unprotected; < 2 is "OK"
 
 
@@ -181,6 +182,9 @@ def test_unit_is_notify_watchdog_restart_and_hardened(unit: Path) -> None:
     if name == "capture":
         assert one["DevicePolicy"] == "closed" and svc["DeviceAllow"] == ["char-video4linux rw"]
         assert one["SupplementaryGroups"] == "video" and one["PrivateDevices"] == "no"
+    elif name == "router":  # the PM QoS request it holds for the stack ([runtime] cpu_dma_latency_us)
+        assert one["DevicePolicy"] == "closed" and svc["DeviceAllow"] == ["/dev/cpu_dma_latency w"]
+        assert one["PrivateDevices"] == "no"
     else:
         assert one["PrivateDevices"] == "yes" and "DeviceAllow" not in svc
     if name == "telemetry":

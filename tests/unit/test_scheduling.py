@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -87,3 +89,24 @@ def test_configuration_bounds_name_the_field() -> None:
         load_config(overrides=["runtime.switch_interval_s=0"])
     with pytest.raises(ConfigError, match=r"runtime\.realtime_processes"):
         load_config(overrides=['runtime.realtime_processes=["vision/x"]'])
+
+
+def test_the_cpu_latency_request_is_written_and_held_by_the_router_only(tmp_path: Path) -> None:
+    device = tmp_path / "cpu_dma_latency"  # a regular file stands in for the character device
+    device.write_bytes(b"")
+    assert scheduling.hold_cpu_latency("vision", 0, str(device)).fd is None
+    assert scheduling.hold_cpu_latency("router", -1, str(device)).describe() == "cpu_dma_latency off"
+    held = scheduling.hold_cpu_latency("router", 25, str(device))
+    try:
+        assert held.fd is not None and held.problem is None
+        assert struct.unpack("=i", device.read_bytes()) == (25,)
+        assert held.describe() == "cpu_dma_latency 25 us"
+    finally:
+        held.close()
+    assert held.fd is None
+
+
+def test_a_cpu_latency_request_that_cannot_be_made_is_reported(tmp_path: Path) -> None:
+    missing = scheduling.hold_cpu_latency("router", 0, str(tmp_path / "absent"))
+    assert missing.fd is None and missing.problem is not None and "absent" in missing.problem
+    assert "not held" in missing.describe()
