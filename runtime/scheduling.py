@@ -1,9 +1,9 @@
-"""CPU scheduling of one process: the GIL switch interval, and optionally a real-time policy.
+"""CPU scheduling of one process: the GIL switch interval, a real-time policy, a PM QoS CPU latency request.
 
 On a 2-core robot computer the control path (camera → vision → pose → supervisor → driver, and the router
 that carries their messages) shares the CPU with telemetry, logging and, in simulation, the renderer and the
 robot twin. Under the default scheduler a frame that arrives while another process holds the core waits a
-time slice, which is what puts the tail of the frame → CAN latency at tens of milliseconds. Two levers:
+time slice, which is what puts the tail of the frame → CAN latency at tens of milliseconds. Three levers:
 
 * ``sys.setswitchinterval``: a zenoh callback thread waiting for the GIL behind a busy Python thread waits up
   to the switch interval (5 ms by default; measured: 3.2 ms median, 9.4 ms p99 for a 64 B message, 1.1 / 1.6
