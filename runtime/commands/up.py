@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 
 from runtime import launcher
+from runtime.config import add_config_arguments
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -41,15 +42,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=None, help="zenoh router port on 127.0.0.1 (default: a free one)")
     parser.add_argument("--grpc-port", type=int, default=None, help="live viewer port (default 9876 or a free one)")
     parser.add_argument("--run-dir", default=None, metavar="DIR", help="keep the children's logs here")
-    parser.add_argument("--config", metavar="FILE", default=None, help="robot TOML (overrides the embedded defaults)")
-    parser.add_argument(
-        "--set",
-        metavar="SECTION.FIELD=VALUE",
-        action="append",
-        default=[],
-        dest="overrides",
-        help="override one value for every process (TOML syntax); repeatable",
-    )
+    add_config_arguments(parser)  # --config, --set: given to every process of the graph
     parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default=None)
 
 

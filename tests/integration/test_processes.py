@@ -20,7 +20,6 @@ import math
 import os
 import signal
 import statistics
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -33,8 +32,9 @@ from drivers.can_bus import CanBusConfig
 from runtime import keys
 from runtime.cli import main as cli_main
 from runtime.config import load_config
-from runtime.messages import GaitCommand, Message, MessageError, decode, encode
+from runtime.messages import GaitCommand, encode
 from runtime.node import EXIT_CONFIG, Node
+from tests.fixtures.graph import Recorder
 from tests.fixtures.zenoh_net import (  # noqa: F401  (fixtures)
     Child,
     client_session,
@@ -67,50 +67,6 @@ start = [{START[0]}, {START[1]}, {START[2]}]
     path = tmp_path / "robot.toml"
     path.write_text(test_config_text(zenoh_port, ROBOT, extra))
     return path
-
-
-class Recorder:
-    """Every message on one key, decoded by an independent raw zenoh session, with its arrival time."""
-
-    def __init__(self, session: Any, stream: keys.Stream, process: str | None = None) -> None:
-        self.type = stream.message
-        self.items: list[tuple[float, Message]] = []
-        self.rejected: list[MessageError] = []
-        self._cond = threading.Condition()
-        self._sub = session.declare_subscriber(stream.key(ROBOT, process), self._on)
-
-    def _on(self, sample: Any) -> None:
-        now = time.monotonic()
-        try:
-            msg = decode(sample.payload.to_bytes(), self.type)
-        except MessageError as e:
-            with self._cond:
-                self.rejected.append(e)
-            return
-        with self._cond:
-            self.items.append((now, msg))
-            self._cond.notify_all()
-
-    def since(self, t: float = -math.inf) -> list[Any]:
-        with self._cond:
-            return [m for a, m in self.items if a > t]
-
-    def wait_for(self, predicate: Callable[[Any], bool], timeout_s: float, after: float = -math.inf,
-                 what: str = "a message") -> tuple[float, Any]:
-        deadline = time.monotonic() + timeout_s
-        i = 0
-        with self._cond:
-            while True:
-                while i < len(self.items):
-                    arrival, msg = self.items[i]
-                    i += 1
-                    if arrival > after and predicate(msg):
-                        return arrival, msg
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    last = self.items[-1][1] if self.items else None
-                    pytest.fail(f"timed out after {timeout_s} s waiting for {what}; last: {last}")
-                self._cond.wait(remaining)
 
 
 def _start(spawn: Callable[..., Child], node_config: Path, *commands: list[str]) -> list[Child]:
@@ -201,7 +157,7 @@ def test_gait_commands_over_zenoh_move_the_twin_and_silence_ends_in_deadman_stop
     observer = client_session()
     truth = Recorder(observer, keys.SIM_TRUTH)
     status = Recorder(observer, keys.DRIVER_STATUS)
-    health = Recorder(observer, keys.HEALTH, "driver")
+    health = Recorder(observer, keys.HEALTH, process="driver")
     _twin, driver = _start(spawn, node_config, ["sim-robot"], ["driver"])
     status.wait_for(lambda s: s.heartbeat_age_s is not None and "NO_HEARTBEAT" not in s.faults, 10.0,
                     what="the driver hearing the motor stack")
