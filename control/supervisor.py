@@ -10,9 +10,19 @@ States and transitions (each transition names its reason in the returned :class:
            (stop; stays there until a new goal)
     SETTLE ──that mean outside them at the end of the dwell, or beyond `settle_exit_scale` × them earlier (the
            robot coasted on)──► F1 (resume the approach)
-    F1, F2 ──landmark not visible, or pose outside Q──► EMERGENCY_STOP ──after `emergency_stop_s`──► EMERGENCY_ROTATE
-    EMERGENCY_* ──landmark visible again with the pose inside Q──► F2 (restart as at the beginning)
+    F1, F2 ──landmark not visible, or pose outside Q──► EMERGENCY_STOP ──after `emergency_stop_s`──► the search:
+    EMERGENCY_ROTATE (turn in place towards the beacons, or sweep when none is seen) or RECOVER (walk towards or
+           away from the landmark when no rotation can enter Q: too far, too oblique, too close), chosen on every
+           frame by :func:`control.search.diagnose` from the bearings seen (``docs/search.md``)
+    EMERGENCY_ROTATE ──landmark visible with the pose inside Q──► F2 (restart as at the beginning)
+    RECOVER ──pose inside Q with ``search_margin_rad`` to spare──► F2
+    EMERGENCY_*, RECOVER ──a bound exceeded (a full turn with nothing found, the walk's distance or time, the
+           landmark seen from behind for ``out_of_order_timeout_s``)──► FAILED (stop, with the reason; stays
+           there until a new goal). :meth:`Supervisor.search_report` says what was seen and tried.
     any moving state ──no fresh pose (stale or missing input)──► HOLD (stop) ──fresh pose──► the state it left
+
+A goal is accepted without any pose: the machine starts on F2, holds while there is no fresh input and
+searches as soon as frames arrive in which the landmark is not usable.
 
 Every output is either a finite command or an explicit stop: the object never returns NaN. Times are seconds on
 the caller's monotonic clock; the object keeps no clock of its own.
@@ -30,6 +40,7 @@ from control.errors import ControlError
 from control.fields import escape_input, xi_parts
 from control.hybrid import ExperimentalParams, discrete_speed_scaling, regulated_f2_inputs
 from control.navigation import NavigationFunction
+from control.search import ROTATIONS, WALKS, Diagnosis, Situation, ViewGeometry, diagnose, seen_bearings, walk_turn
 from control.sigma import Sigma
 
 
@@ -42,9 +53,12 @@ class State(StrEnum):
     HOLD = "HOLD"
     EMERGENCY_STOP = "EMERGENCY_STOP"
     EMERGENCY_ROTATE = "EMERGENCY_ROTATE"
+    RECOVER = "RECOVER"
+    FAILED = "FAILED"
 
 
 MOVING = (State.F1, State.F2)
+SEARCHING = (State.EMERGENCY_STOP, State.EMERGENCY_ROTATE, State.RECOVER)
 
 
 @dataclass(frozen=True)
@@ -83,6 +97,19 @@ class SupervisorParams:
     pose_filter_max_gap_s: float = 0.5  # restart from the measurement after a gap this long (hold, emergency)
     settle_exit_scale: float = 2.0  # leave SETTLE early once the mean of ≥ settle_min_samples is this far out
     settle_min_samples: int = 3
+    # The search and recovery (control.search): rotate at emergency_turn_radps towards beacons partly seen, at
+    # sweep_turn_radps when none is; give up after search_max_turn_rad of rotation in one episode. Recovery walks
+    # at recover_speed_mps (backwards only with allow_reverse), at most recover_max_distance_m and
+    # recover_timeout_s per episode, until the pose is search_margin_rad inside Q's limits.
+    sweep_turn_radps: float = 0.5
+    search_max_turn_rad: float = 2 * np.pi + 0.3
+    search_margin_rad: float = 0.03
+    recover_speed_mps: float = 0.2
+    recover_turn_radps: float = 0.3
+    recover_max_distance_m: float = 3.0
+    recover_timeout_s: float = 60.0
+    out_of_order_timeout_s: float = 2.0
+    allow_reverse: bool = True
     escape_input: tuple[float, float] = (0.0, 0.2)  # u₃ = (α₁ m/s, α₂ rad/s) of eq. 39, used where f̄₂ vanishes (on W^c)
     experimental: ExperimentalParams = field(default_factory=ExperimentalParams)
 
@@ -107,6 +134,20 @@ class SupervisorParams:
                 f"settle_exit_scale must be ≥ 1 and settle_min_samples ≥ 1, got {self.settle_exit_scale}, "
                 f"{self.settle_min_samples}"
             )
+        for name in (
+            "sweep_turn_radps",
+            "search_max_turn_rad",
+            "recover_speed_mps",
+            "recover_turn_radps",
+            "recover_max_distance_m",
+            "recover_timeout_s",
+            "out_of_order_timeout_s",
+        ):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ControlError(f"{name} must be finite and > 0, got {v}")
+        if not (np.isfinite(self.search_margin_rad) and self.search_margin_rad >= 0):
+            raise ControlError(f"search_margin_rad must be finite and ≥ 0, got {self.search_margin_rad}")
         if not self.edge_turn_radps > 0:
             raise ControlError(f"edge_turn_radps must be > 0, got {self.edge_turn_radps}")
         if not 0 < self.edge_guard_factor < 1:
@@ -117,9 +158,13 @@ class SupervisorParams:
 class Observation:
     """What the supervisor knows at one instant: a pose estimate, whether it is fresh, whether the landmark is seen.
 
-    ``mean_bearing_rad`` (mean of the last seen ζ) tells which way to turn when searching. ``frame_t_s``: when
-    the camera frame behind ``q`` was captured (same clock as ``t_s``); with it, and ``actuation_lag_s`` > 0,
-    control acts on the pose predicted from the commands sent since (:meth:`Supervisor.sent`).
+    ``q`` is the measured pose whenever the camera gives one, also outside Q (``visible`` then says the
+    beacons are seen). ``seen``: the per-beacon bearings ζ₁, ζ₂, ζ₃ (rad, None for a beacon not found) of the
+    newest fresh frame, also when fewer than three are seen — the search turns by them; without it the search
+    uses the bearings ``q`` implies. ``mean_bearing_rad`` (mean of the last seen ζ) says which way to sweep
+    when nothing is seen. ``frame_t_s``: when the camera frame behind ``q`` was captured (same clock as
+    ``t_s``); with it, and ``actuation_lag_s`` > 0, control acts on the pose predicted from the commands sent
+    since (:meth:`Supervisor.sent`).
     """
 
     t_s: float
@@ -128,6 +173,24 @@ class Observation:
     visible: bool
     mean_bearing_rad: float | None = None
     frame_t_s: float | None = None
+    seen: tuple[float | None, float | None, float | None] | None = None
+
+
+@dataclass(frozen=True)
+class SearchReport:
+    """What the search saw and did since the goal: for the outcome of a run, and its message when it fails.
+
+    ``never_seen``: beacons (1, 2, 3) not seen in any frame since the goal; ``search_s``: time spent in the
+    emergency and recovery states; ``tried``: the situations acted on, in order (repeats merged); ``failure``:
+    why the search gave up (None while it has not).
+    """
+
+    never_seen: tuple[int, ...]
+    search_s: float
+    tried: tuple[str, ...]
+    failure: str | None
+    turned_rad: float
+    walked_m: float
 
 
 @dataclass(frozen=True)
@@ -140,6 +203,35 @@ class Decision:
     phi: float | None = None
     xi: float | None = None
     sigma: float | None = None
+    situation: Situation | None = None
+
+
+@dataclass
+class _Search:
+    """Bookkeeping of the search since the goal (totals) and in the current episode (bounds)."""
+
+    seen_ever: list[bool] = field(default_factory=lambda: [False, False, False])
+    search_s: float = 0.0
+    tried: list[str] = field(default_factory=list)
+    failure: str | None = None
+    turned_total_rad: float = 0.0
+    walked_total_m: float = 0.0
+    # the current episode (from entering EMERGENCY_STOP until F2)
+    turned_rad: float = 0.0
+    walked_m: float = 0.0
+    walk_started_s: float | None = None
+    out_of_order_since_s: float | None = None
+    last_t_s: float | None = None
+    last_cmd: tuple[float, float] = (0.0, 0.0)
+    last_state: State = State.IDLE
+
+    def new_episode(self) -> None:
+        self.turned_rad, self.walked_m = 0.0, 0.0
+        self.walk_started_s = self.out_of_order_since_s = None
+
+    def note(self, situation: Situation) -> None:
+        if not self.tried or self.tried[-1] != situation.value:
+            self.tried.append(situation.value)
 
 
 @dataclass(frozen=True)
@@ -203,6 +295,7 @@ class Supervisor:
         self._sent: list[tuple[float, float, float]] = []  # (t_s, forward m/s, turn rad/s) actually commanded
         self._qf: tuple[float, float, float] | None = None  # filtered pose at frame time _qf_t
         self._qf_t = 0.0
+        self._search = _Search()
 
     @property
     def state(self) -> State:
@@ -213,9 +306,31 @@ class Supervisor:
         self.nav, self.sigma = nav, sigma
         self._m = _Memory(state=State.F2, entered_s=t_s, sigma_sign=0.0)
         self._qf = None
+        self._search = _Search()
 
     def clear_goal(self) -> None:
         self._m = _Memory()
+        self._search = _Search()
+
+    def search_report(self) -> SearchReport:
+        """What the search has seen and done since the goal (see :class:`SearchReport`)."""
+        s = self._search
+        return SearchReport(
+            never_seen=tuple(i + 1 for i, seen in enumerate(s.seen_ever) if not seen),
+            search_s=s.search_s,
+            tried=tuple(s.tried),
+            failure=s.failure,
+            turned_rad=s.turned_total_rad,
+            walked_m=s.walked_total_m,
+        )
+
+    def view_geometry(self) -> ViewGeometry | None:
+        """Q's image-space limits for the search, from the navigation function (None if it has none)."""
+        nav = self.nav
+        zmax, zmin, zd, landmark = (getattr(nav, a, None) for a in ("zeta_max", "zeta_min", "zeta_d", "landmark"))
+        if zmax is None or zmin is None or zd is None or landmark is None:
+            return None
+        return ViewGeometry(float(zmax), float(zmin), float(zd), landmark, self.params.search_margin_rad)
 
     def sent(self, t_s: float, forward_mps: float, turn_radps: float) -> None:
         """Record the command actually sent at ``t_s`` (after gait quantisation), for latency compensation.
@@ -272,7 +387,102 @@ class Supervisor:
     def _stop(state: State, reason: str, **kw: float | None) -> Decision:
         return Decision(state, True, 0.0, 0.0, reason, **kw)
 
+    def _fail(self, why: str, situation: Situation) -> Decision:
+        self._search.failure = why
+        self._go(State.FAILED, self._search.last_t_s or 0.0)
+        return Decision(State.FAILED, True, 0.0, 0.0, f"search failed: {why}", situation=situation)
+
+    def _search_move(self, diag: Diagnosis, obs: Observation, view: ViewGeometry) -> Decision:
+        """The move for a diagnosis: rotate, sweep, walk towards or away, or stop; FAILED past a bound."""
+        p, m, s, t = self.params, self._m, self._search, obs.t_s
+        sit = diag.situation
+        s.note(sit)
+        if sit != Situation.OUT_OF_ORDER:
+            s.out_of_order_since_s = None
+        if sit not in WALKS:
+            s.walk_started_s = None
+        if sit == Situation.OUT_OF_ORDER:
+            if s.out_of_order_since_s is None:
+                s.out_of_order_since_s = t
+            if t - s.out_of_order_since_s >= p.out_of_order_timeout_s:
+                return self._fail(
+                    f"{diag.detail} for {p.out_of_order_timeout_s:g} s: the landmark is seen from behind", sit
+                )
+            if m.state != State.EMERGENCY_STOP:
+                self._go(State.EMERGENCY_STOP, t)
+            return Decision(State.EMERGENCY_STOP, True, 0.0, 0.0, f"{sit.value}: {diag.detail}", situation=sit)
+        if sit in ROTATIONS or sit == Situation.IN_VIEW:
+            if s.turned_rad >= p.search_max_turn_rad:
+                never = [i + 1 for i, seen in enumerate(s.seen_ever) if not seen]
+                what = "no beacon seen" if len(never) == 3 else f"beacon(s) {never} never seen"
+                return self._fail(
+                    f"{what} in {s.turned_rad:.2f} rad of rotation (last: {sit.value}, {diag.detail})", sit
+                )
+            sign = diag.turn_sign
+            if sit == Situation.IN_VIEW:  # bearings fine, pose still outside Q: centre the beacons (§IV-A.4)
+                vals = [z for z in self._seen(obs) if z is not None]
+                sign = (1.0 if np.mean(vals) >= np.pi / 2 else -1.0) if vals else m.turn_sign
+            rate = p.sweep_turn_radps if sit == Situation.NOTHING_SEEN else p.emergency_turn_radps
+            if m.state != State.EMERGENCY_ROTATE:
+                self._go(State.EMERGENCY_ROTATE, t, turn_sign=sign)
+            else:
+                self._m = replace(m, turn_sign=sign)
+            return Decision(
+                State.EMERGENCY_ROTATE, False, 0.0, float(sign * rate), f"{sit.value}: {diag.detail}", situation=sit
+            )
+        # a walk: TOO_FAR (forwards, towards the goal) or TOO_CLOSE (backwards, away from the landmark)
+        backwards = sit == Situation.TOO_CLOSE
+        if backwards and not p.allow_reverse:
+            return self._fail(f"{diag.detail}: backing away needs reverse gaits ([gait] allow_reverse)", sit)
+        if s.walk_started_s is None:
+            s.walk_started_s = t
+        if s.walked_m >= p.recover_max_distance_m or t - s.walk_started_s >= p.recover_timeout_s:
+            return self._fail(
+                f"{sit.value}: walked {s.walked_m:.2f} m in {t - s.walk_started_s:.1f} s without entering Q "
+                f"(bounds {p.recover_max_distance_m:g} m, {p.recover_timeout_s:g} s; {diag.detail})",
+                sit,
+            )
+        goal = self.nav.goal if self.nav is not None else None  # type: ignore[union-attr]
+        target = None if goal is None else (float(goal[0]), float(goal[1]))
+        pose = obs.q if obs.visible else None
+        turn = walk_turn(self._seen(obs), view, pose, target, backwards)
+        turn = float(np.clip(turn, -p.recover_turn_radps, p.recover_turn_radps))
+        forward = -p.recover_speed_mps if backwards else p.recover_speed_mps
+        if m.state != State.RECOVER:
+            self._go(State.RECOVER, t)
+        return Decision(State.RECOVER, False, forward, turn, f"{sit.value}: {diag.detail}", situation=sit)
+
     def step(self, obs: Observation) -> Decision:
+        """One decision for one observation (see the module docstring)."""
+        s = self._search
+        t = obs.t_s
+        if s.last_t_s is not None and s.last_state in SEARCHING:
+            dt = min(max(t - s.last_t_s, 0.0), 0.5)  # a long gap is not time spent moving
+            s.search_s += dt
+            s.turned_rad += abs(s.last_cmd[1]) * dt
+            s.turned_total_rad += abs(s.last_cmd[1]) * dt
+            s.walked_m += abs(s.last_cmd[0]) * dt
+            s.walked_total_m += abs(s.last_cmd[0]) * dt
+        if obs.fresh:
+            for i, z in enumerate(self._seen(obs)):
+                if z is not None:
+                    s.seen_ever[i] = True
+        d = self._step(obs)
+        s.last_t_s, s.last_cmd, s.last_state = t, (d.forward_mps, d.turn_radps), d.state
+        return d
+
+    def _seen(self, obs: Observation) -> tuple[float | None, float | None, float | None]:
+        """Per-beacon bearings of the observation: ``seen``, else those the measured pose implies."""
+        if obs.seen is not None:
+            return seen_bearings(obs.seen)
+        if obs.q is not None and obs.visible:
+            landmark = getattr(self.nav, "landmark", None)
+            if landmark is not None:
+                z = camera_map(np.asarray(obs.q, dtype=float), landmark)
+                return (float(z[0]), float(z[1]), float(z[2]))
+        return (None, None, None)
+
+    def _step(self, obs: Observation) -> Decision:
         p = self.params
         m = self._m
         t = obs.t_s
@@ -280,6 +490,8 @@ class Supervisor:
             return self._stop(State.IDLE, "no goal")
         if m.state == State.DONE:
             return self._stop(State.DONE, "inside the goal neighbourhood")
+        if m.state == State.FAILED:
+            return self._stop(State.FAILED, f"search failed: {self._search.failure}")
 
         # -- inputs missing or stale: hold still, remember where we were
         if not obs.fresh:
@@ -290,28 +502,40 @@ class Supervisor:
             self._go(m.resume, t)
             m = self._m
 
-        # -- landmark lost, or seen from outside Q (e.g. a beacon past the field-of-view limit of φ): stop, then
-        #    rotate in place until the pose is usable again (§IV-A.3)
+        # -- landmark lost, or seen from outside Q (e.g. a beacon past the field-of-view limit of φ, or beyond the
+        #    range barrier): stop, then search or recover by what the bearings show (control.search)
         usable = obs.visible and obs.q is not None
         if usable:
             q = np.asarray(obs.q, dtype=float)[None, :]
             phi_a, grad, inside = self.nav.evaluate(q)
             usable = bool(inside[0])
+        view = self.view_geometry()
+        diag: Diagnosis | None = None
+        if usable and m.state == State.RECOVER and view is not None:
+            diag = diagnose(self._seen(obs), view, m.turn_sign)
+            usable = diag.situation not in WALKS  # a walk goes on until Q is entered with the margin to spare
         if not usable:
             why = "landmark not visible" if not obs.visible or obs.q is None else "pose outside the visibility set Q"
-            if m.state not in (State.EMERGENCY_STOP, State.EMERGENCY_ROTATE):
-                turn = 1.0
+            if m.state not in SEARCHING:
+                turn = m.turn_sign
                 if obs.mean_bearing_rad is not None and np.isfinite(obs.mean_bearing_rad):
                     turn = 1.0 if obs.mean_bearing_rad >= np.pi / 2 else -1.0  # beacons last seen left → turn left
                 self._go(State.EMERGENCY_STOP, t, turn_sign=turn)
+                self._search.new_episode()
                 return self._stop(State.EMERGENCY_STOP, why)
             if m.state == State.EMERGENCY_STOP and t - m.entered_s < p.emergency_stop_s:
                 return self._stop(State.EMERGENCY_STOP, why)
-            if m.state == State.EMERGENCY_STOP:
-                self._go(State.EMERGENCY_ROTATE, t)
-            turn = self._m.turn_sign * p.emergency_turn_radps
-            return Decision(State.EMERGENCY_ROTATE, False, 0.0, float(turn), f"searching: {why}")
-        if m.state in (State.EMERGENCY_STOP, State.EMERGENCY_ROTATE):
+            if diag is None:
+                if view is None:  # a navigation function without image-space limits: the paper's rotation
+                    if m.state != State.EMERGENCY_ROTATE:
+                        self._go(State.EMERGENCY_ROTATE, t)
+                    return Decision(
+                        State.EMERGENCY_ROTATE, False, 0.0, float(m.turn_sign * p.emergency_turn_radps),
+                        f"searching: {why}",
+                    )
+                diag = diagnose(self._seen(obs), view, m.turn_sign)
+            return self._search_move(diag, obs, view)  # type: ignore[arg-type]
+        if m.state in SEARCHING:
             self._go(State.F2, t, sigma_sign=0.0, flips=0)
             m = self._m
 

@@ -309,6 +309,13 @@ class SupervisorSection(_Section, frozen=True):
     actuation_lag_s: Annotated[float, Meta(ge=0, le=1)]
     settle_dwell_s: Annotated[float, Meta(ge=0, le=10)]
     pose_filter_gain: Annotated[float, Meta(gt=0, le=1)]
+    sweep_turn_radps: Positive
+    search_max_turn_rad: Annotated[float, Meta(gt=0, le=50)]
+    search_margin_rad: Annotated[float, Meta(ge=0, le=0.3)]
+    recover_speed_mps: Positive
+    recover_turn_radps: Positive
+    recover_max_distance_m: Positive
+    recover_timeout_s: Seconds
 
     def __post_init__(self) -> None:
         if not self.gamma < self.delta:

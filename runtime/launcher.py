@@ -13,17 +13,20 @@ vision, pose, supervisor, driver, telemetry (with ``--record`` or a live viewer)
    group``) inside ``unshare --net`` (root) or ``unshare -rn`` (user namespaces), and reaches the zenoh
    router through a Unix socket, which crosses network namespaces; everything else stays on the host's
    loopback, so a live Rerun viewer can connect to telemetry;
-3. starts the router, then the rest, waits until every process holds its liveliness token and the first
-   valid pose arrives, sets the goal through the ``control/goal`` queryable, and watches ``sim/truth`` and
-   ``control/state`` until the supervisor reports DONE (plus a settling time), ``--duration`` runs out, a
-   signal arrives, or a child dies — a dying child is reported with the tail of its log and ends the run
-   with exit code 1; nothing is ever restarted;
+3. starts the router, then the rest, waits until every process holds its liveliness token, sets the goal at
+   once through the ``control/goal`` queryable (no valid pose is needed: from a start where the landmark is
+   not usable the supervisor searches for it), and watches ``sim/truth`` and ``control/state`` until the
+   supervisor reports DONE (plus a settling time) or FAILED (its search gave up), ``--duration`` runs out, a
+   signal arrives, no pose estimate of any kind arrives within ``FIRST_POSE_TIMEOUT_S`` (the camera path is
+   dead), or a child dies — a dying child is reported with the tail of its log and ends the run with exit
+   code 1; nothing is ever restarted;
 4. stops every child by PID (SIGTERM, then SIGKILL), supervisor first, router last, also on SIGINT, and
    prints the outcome as one JSON object on stdout (:class:`Outcome`).
 
 Exit codes: 0 goal reached (or stopped by SIGINT/SIGTERM), 1 a child died or the launcher failed, 2 bad
-arguments or configuration (including a refused goal), 3 the graph did not come up, 4 goal not reached
-within ``--duration``.
+arguments or configuration (including a refused goal), 3 the graph did not come up (or no pose estimate at
+all), 4 goal not reached within ``--duration``, 5 the landmark could not be brought into view: the
+supervisor's search failed (the outcome's ``failure``, ``never_seen``, ``search_s`` and ``tried`` say why).
 """
 
 from __future__ import annotations
@@ -55,10 +58,12 @@ EXIT_FAILED = 1
 EXIT_CONFIG = 2
 EXIT_NOT_UP = 3
 EXIT_NOT_REACHED = 4
+EXIT_SEARCH_FAILED = 5
 
 STOP_TIMEOUT_S = 5.0
 UP_TIMEOUT_S = 60.0
 FIRST_POSE_TIMEOUT_S = 30.0
+"""Without any PoseEstimate (valid or not) this long after the goal, the camera → vision → pose path is dead."""
 SETTLE_S = 1.0
 DEFAULT_DURATION_S = 120.0
 DEFAULT_GRPC_PORT = 9876
@@ -281,7 +286,10 @@ class Outcome:
     ``tolerance_rad`` of the goal (on a real robot, without truth: the supervisor reported DONE).
     ``duration_s``: from the goal being accepted to DONE (or to the end).
     ``switches``: f̄₂ ↔ f₁ switches of the state machine. ``visibility_lost``: some truth sample had a beacon
-    outside the camera's field of view.
+    outside the camera's field of view (counted only after the supervisor first saw the landmark in Q, so a
+    start outside the view does not count). ``start``: the first true pose (the robot where it was put down),
+    also when the run fails. ``search_s``: time the supervisor spent searching or recovering; ``failure``,
+    ``never_seen`` (beacons 1–3 never seen) and ``tried`` (the search situations acted on): why a search gave up.
     """
 
     reached: bool = False
@@ -304,6 +312,10 @@ class Outcome:
     modes: dict[str, float] = field(default_factory=dict)
     emergencies: int = 0
     holds: int = 0
+    search_s: float = 0.0
+    failure: str | None = None
+    never_seen: list[int] = field(default_factory=list)
+    tried: list[str] = field(default_factory=list)
     failed_process: str | None = None
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     can_bus: str = ""
@@ -335,6 +347,12 @@ class OutcomeTracker:
         self.holds = 0
         self.goal_set_ns: int | None = None
         self.done_ns: int | None = None
+        self.failed_ns: int | None = None
+        self.in_view = False  # the supervisor has servoed (f1/f2) at least once: visibility counts from then
+        self.search_s = 0.0
+        self.failure: str | None = None
+        self.never_seen: list[int] = [1, 2, 3]
+        self.tried: list[str] = []
 
     def set_goal(self, goal: Sequence[float], now_ns: int) -> None:
         self.goal = tuple(float(v) for v in goal)
@@ -347,11 +365,18 @@ class OutcomeTracker:
             self.first = t
         self.last = t
         self.samples += 1
-        if not all(t.visible):
+        if self.in_view and not all(t.visible):
             self.invisible += 1
 
     def add_state(self, s: ControllerState) -> None:
         self.switches = max(self.switches, s.switches)
+        after_goal = self.goal_set_ns is not None and s.stamp_ns >= self.goal_set_ns
+        if after_goal:
+            self.search_s, self.never_seen, self.tried = s.search_s, list(s.never_seen), list(s.tried)
+            if s.mode in ("f1", "f2"):
+                self.in_view = True
+            if s.mode == "failed" and self.failed_ns is None:
+                self.failed_ns, self.failure = s.stamp_ns, s.failure or s.reason
         if s.mode != self.mode:
             if self.mode_since_ns is not None and self.mode:
                 self.mode_time[self.mode] = self.mode_time.get(self.mode, 0.0) + (s.stamp_ns - self.mode_since_ns) / 1e9
@@ -411,6 +436,10 @@ class OutcomeTracker:
             modes={k: round(v, 3) for k, v in modes.items()},
             emergencies=self.emergencies,
             holds=self.holds,
+            search_s=round(self.search_s, 3),
+            failure=self.failure,
+            never_seen=self.never_seen,
+            tried=self.tried,
         )
 
 
@@ -683,20 +712,13 @@ def run_graph(args: argparse.Namespace, plan: RunPlan, run_dir: Path, log: Struc
             log.info("graph up", processes=sorted(alive), can_bus=plan.can.reason, viewer=plan.viewer_url)
         if plan.viewer_url and not SIGNALLED:
             log.info("live viewer", url=plan.viewer_url, connect=f"rerun {plan.viewer_url}")
-        deadline = time.monotonic() + FIRST_POSE_TIMEOUT_S
-        while not SIGNALLED and plan.set_goal:
-            launcher.check()
-            p: PoseEstimate | None = poses.recv(timeout_s=0.1)
-            if p is not None and p.valid:
-                log.info("first valid pose", pose=[p.x_m, p.y_m, p.theta_rad])
-                break
-            if time.monotonic() > deadline:
-                raise LaunchError(f"no valid pose estimate within {FIRST_POSE_TIMEOUT_S:g} s", EXIT_NOT_UP)
-        truth.drain()
+        # The goal goes out at once: the supervisor accepts it before any valid pose and searches for the
+        # landmark if the start does not show it (the truth samples from here on include the start pose).
         reply = None if SIGNALLED or not plan.set_goal else _set_goal(node, plan.goal, log)
         if reply is not None:
             tracker.set_goal(reply.pose or plan.goal, time.monotonic_ns())
         end = time.monotonic() + args.duration
+        pose_deadline: float | None = time.monotonic() + FIRST_POSE_TIMEOUT_S
         settle_until: float | None = None
         while not SIGNALLED:
             launcher.check()
@@ -705,6 +727,27 @@ def run_graph(args: argparse.Namespace, plan: RunPlan, run_dir: Path, log: Struc
             for s in states.drain():
                 tracker.add_state(s)
             now = time.monotonic()
+            if pose_deadline is not None:
+                p: PoseEstimate | None = poses.latest()
+                if p is not None:
+                    log.info("first pose estimate", valid=p.valid, status=p.status)
+                    pose_deadline = None
+                elif now > pose_deadline:
+                    raise LaunchError(
+                        f"no pose estimate at all (valid or not) within {FIRST_POSE_TIMEOUT_S:g} s: "
+                        "the camera → vision → pose path is not producing",
+                        EXIT_NOT_UP,
+                    )
+            if tracker.failed_ns is not None:
+                stopped_by = "failed"
+                log.error(
+                    "the landmark could not be brought into view",
+                    failure=tracker.failure,
+                    never_seen=tracker.never_seen,
+                    search_s=tracker.search_s,
+                    tried=tracker.tried,
+                )
+                break
             if tracker.done_ns is not None and settle_until is None:
                 settle_until = now + SETTLE_S
                 log.info(
@@ -741,7 +784,9 @@ def run_graph(args: argparse.Namespace, plan: RunPlan, run_dir: Path, log: Struc
     outcome.can_bus = plan.can.reason
     outcome.recording = plan.record
     outcome.viewer_url = plan.viewer_url
-    if stopped_by in ("done", "duration"):
+    if stopped_by == "failed":
+        code = EXIT_SEARCH_FAILED
+    elif stopped_by in ("done", "duration"):
         code = EXIT_REACHED if outcome.reached or not plan.set_goal else EXIT_NOT_REACHED
     elif not stopped_by.startswith("error"):
         code = EXIT_REACHED  # stopped by a signal: the operator's decision, not a failure
@@ -789,7 +834,7 @@ def main(args: argparse.Namespace) -> int:
         run_dir=str(run_dir),
     )
     code, outcome = run_graph(args, plan, run_dir, log)
-    keep = keep or code not in (EXIT_REACHED, EXIT_NOT_REACHED)
+    keep = keep or code not in (EXIT_REACHED, EXIT_NOT_REACHED, EXIT_SEARCH_FAILED)
     outcome.logs = str(run_dir) if keep else None
     sys.stdout.write(json.dumps(asdict(outcome), ensure_ascii=False) + "\n")
     sys.stdout.flush()

@@ -120,13 +120,16 @@ class Bearings(Message, frozen=True, kw_only=True):
     """Beacon bearings ζ = (ζ₁, ζ₂, ζ₃) in rad (body frame, CCW from body +x; straight ahead is π/2).
 
     ``status`` is :data:`STATUS_OK` exactly when ``zeta`` is present. ``centroids_px`` lists the blob
-    centroids the vision pipeline used, beacons 1, 2, 3 first when identified.
+    centroids the vision pipeline used, beacons 1, 2, 3 first when identified. ``seen_zeta``: the bearing of
+    each beacon whose blob was found (None for the others), also when ``status`` is not OK — what the
+    supervisor's search turns by when only part of the landmark is in view; equal to ``zeta`` when OK.
     """
 
     max_size: ClassVar[int] = 8 * 1024
 
     status: Status
     zeta: Vec3 | None = None
+    seen_zeta: tuple[float | None, float | None, float | None] = (None, None, None)
     roll_rad: float | None = None
     centroids_px: Annotated[tuple[Pixel, ...], Meta(max_length=32)] = ()
     frame_seq: U64
@@ -167,10 +170,23 @@ class PoseEstimate(Message, frozen=True, kw_only=True):
 class ControllerState(Message, frozen=True, kw_only=True):
     """The supervisor's state: hybrid mode, navigation value φ, ξ, σ, the input u it chose and the goal."""
 
-    max_size: ClassVar[int] = 2048
+    max_size: ClassVar[int] = 4096
 
     mode: Status
-    """e.g. ``f1``, ``f2``, ``done``, ``hold`` (stale or invalid input), ``emergency``, ``idle`` (no goal)."""
+    """e.g. ``f1``, ``f2``, ``done``, ``hold`` (stale or invalid input), ``emergency_stop``, ``emergency_rotate``,
+    ``recover`` (walking back into Q), ``failed`` (the search gave up), ``idle`` (no goal)."""
+    reason: Text = ""
+    """The state machine's reason for this step's decision, in words."""
+    situation: Status | None = None
+    """While searching: what the bearings show (control.search.Situation, e.g. ``TOO_FAR``)."""
+    never_seen: Annotated[tuple[Annotated[int, Meta(ge=1, le=3)], ...], Meta(max_length=3)] = ()
+    """Beacons (1, 2, 3) not seen in any frame since the goal."""
+    search_s: Annotated[float, Meta(ge=0)] = 0.0
+    """Time spent searching and recovering since the goal (s)."""
+    tried: Annotated[tuple[Status, ...], Meta(max_length=16)] = ()
+    """The search situations acted on since the goal, in order (the first 16)."""
+    failure: Text | None = None
+    """Why the search gave up (mode ``failed``), else None."""
     phi: float | None = None
     xi: float | None = None
     sigma: float | None = None

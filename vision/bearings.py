@@ -101,3 +101,18 @@ def bearings_from_normalised(
     if pitch_compensation:
         iota = iota / math.sqrt(1.0 + c * c)
     return bearings_from_iota(iota), slope, c
+
+
+def coarse_bearings(centroids_px: ArrayLike, camera_matrix: ArrayLike, dist_coeffs: ArrayLike) -> FloatArray:
+    """Per-beacon bearings (N,) from pixel centroids (N, 2), NaN where a centroid is NaN (beacon not found).
+
+    Eq. 58 on each beacon's own undistorted image column, without the roll correction of eq. 57 (which needs all
+    three): accurate to the roll angle's second order, enough to tell where a partly seen landmark lies.
+    """
+    c = np.asarray(centroids_px, dtype=np.float64).reshape(-1, 2)
+    out = np.full(len(c), np.nan)
+    ok = np.isfinite(c).all(axis=1)
+    if ok.any():
+        xn = undistort_to_normalised(c[ok], camera_matrix, dist_coeffs)
+        out[ok] = bearings_from_iota(xn[:, 0])
+    return out

@@ -21,14 +21,14 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from vision.bearings import bearings_from_normalised, line_offset, undistort_to_normalised
+from vision.bearings import bearings_from_normalised, coarse_bearings, line_offset, undistort_to_normalised
 from vision.blobs import Blob, extract_blobs
 from vision.calibration_io import CameraCalibration
 from vision.color_lut import BEACON_CLASSES, ColorTable
@@ -102,6 +102,9 @@ class BearingResult:
     ``zeta`` (3,) radians, only when ``status`` is OK. ``centroids_px`` (3, 2) distorted-image pixels of the
     chosen blobs (NaN rows for beacons without one) and ``areas_px`` (3,) their areas, also for failed
     frames where known; ``roll_slope`` eq. 59's δ (NaN if not computed); ``detail`` says why, in words.
+    ``seen_zeta`` (3,): per-beacon bearings of every beacon whose blob was found (NaN for the others), also
+    when the frame fails — ``zeta`` itself when OK, else :func:`vision.bearings.coarse_bearings` of the
+    centroids. They tell the search which way the landmark lies; they are never used for control.
     """
 
     status: Status
@@ -111,6 +114,7 @@ class BearingResult:
     roll_slope: float = math.nan
     detail: str = ""
     blobs: tuple[Blob, ...] = field(default=(), repr=False)
+    seen_zeta: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
 
     @property
     def ok(self) -> bool:
@@ -125,6 +129,7 @@ class BearingResult:
             "areas_px": [float(a) for a in self.areas_px],
             "status": self.status.value,
             "detail": self.detail,
+            "seen_zeta": [None if not math.isfinite(z) else float(z) for z in self.seen_zeta],
         }
 
 
@@ -158,6 +163,14 @@ class BeaconPipeline:
 
     def __call__(self, frame: np.ndarray, name: str = "frame") -> BearingResult:
         """Process one frame. Raises FrameError for a wrong-format frame; every other outcome is a status."""
+        result = self._process(frame, name)
+        if result.zeta is not None:
+            return replace(result, seen_zeta=np.asarray(result.zeta, dtype=float).copy())
+        if not np.isfinite(result.centroids_px).any():
+            return result
+        return replace(result, seen_zeta=coarse_bearings(result.centroids_px, self._k, self._d))
+
+    def _process(self, frame: np.ndarray, name: str) -> BearingResult:
         self.check_frame(frame, name)
         cfg = self.config
         s = cfg.downsample
@@ -179,22 +192,31 @@ class BeaconPipeline:
         chosen: list[Blob] = []
         cents = nan3.copy()
         areas = np.zeros(3)
+        missing: list[int] = []
+        ambiguous: tuple[int, str] | None = None  # the first ambiguous class and why
         for c in (1, 2, 3):
             cands = [b for b in blobs if c in b.significant_classes(merge_px, cfg.merge_fraction) or b.cls == c]
-            if not cands:
-                return BearingResult(Status.MISSING_BEACON, None, cents, areas, blobs=blobs_t,
-                                     detail=f"no blob of class b{c} with ≥ {cfg.min_area_px:g} px")
+            if not cands:  # go on: the beacons that are found tell the search where the landmark is
+                missing.append(c)
+                continue
             cands.sort(key=lambda b: -b.class_counts[c])
             best = cands[0]
-            if len(cands) > 1 and cands[1].class_counts[c] >= cfg.ambiguity_ratio * best.class_counts[c]:
-                return BearingResult(
-                    Status.AMBIGUOUS, None, cents, areas, blobs=blobs_t,
-                    detail=f"b{c}: blobs of {best.class_counts[c] * area_scale} and "
-                           f"{cands[1].class_counts[c] * area_scale} px",
-                )
+            if ambiguous is None and len(cands) > 1 and (
+                cands[1].class_counts[c] >= cfg.ambiguity_ratio * best.class_counts[c]
+            ):
+                ambiguous = (c, f"b{c}: blobs of {best.class_counts[c] * area_scale} and "
+                                f"{cands[1].class_counts[c] * area_scale} px")
             chosen.append(best)
             cents[c - 1] = _to_full(best.centroid, s)
             areas[c - 1] = best.class_counts[c] * area_scale
+        if missing:
+            names = ", ".join(f"b{c}" for c in missing)
+            return BearingResult(Status.MISSING_BEACON, None, cents, areas, blobs=blobs_t,
+                                 detail=f"no blob of class {names} with ≥ {cfg.min_area_px:g} px")
+        if ambiguous is not None:  # that beacon's position is unknown; the others' are good
+            cents[ambiguous[0] - 1] = np.nan
+            areas[ambiguous[0] - 1] = 0.0
+            return BearingResult(Status.AMBIGUOUS, None, cents, areas, blobs=blobs_t, detail=ambiguous[1])
         for c, b in zip((1, 2, 3), chosen, strict=True):
             others = [k for k in b.significant_classes(merge_px, cfg.merge_fraction) if k != c]
             if others or len({id(x) for x in chosen}) < 3:

@@ -10,6 +10,7 @@ TOPICS = {
     "stable-manifold": "bench.stable_manifold",
     "vision": "bench.vision",
     "runtime": "bench.runtime_latency",
+    "start-anywhere": "bench.start_anywhere",
 }
 
 

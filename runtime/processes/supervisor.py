@@ -33,7 +33,7 @@ from control.hybrid import ExperimentalParams
 from control.navigation import ThreeBeaconNavigation
 from control.sigma import DivergenceSigma, ManifoldSigma, Sigma, XiAscentSigma, destabilising_sign
 from control.stable_manifold import stable_manifold_for_navigation
-from control.supervisor import Decision, Observation, State, Supervisor, SupervisorParams
+from control.supervisor import Decision, Observation, SearchReport, State, Supervisor, SupervisorParams
 from runtime import keys
 from runtime.config import GaitSection, RobotConfig
 from runtime.messages import STATUS_OK, Bearings, DriverStatus, Goal, GoalReply, PoseEstimate
@@ -109,6 +109,14 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
         actuation_lag_s=s.actuation_lag_s,
         settle_dwell_s=s.settle_dwell_s,
         pose_filter_gain=s.pose_filter_gain,
+        sweep_turn_radps=s.sweep_turn_radps,
+        search_max_turn_rad=s.search_max_turn_rad,
+        search_margin_rad=s.search_margin_rad,
+        recover_speed_mps=s.recover_speed_mps,
+        recover_turn_radps=min(s.recover_turn_radps, cfg.gait.max_turn_radps),
+        recover_max_distance_m=s.recover_max_distance_m,
+        recover_timeout_s=s.recover_timeout_s,
+        allow_reverse=cfg.gait.allow_reverse,
         experimental=experimental,
     )
 
@@ -208,22 +216,28 @@ def observation(
     now_ns: int,
     max_age_s: float,
     mean_bearing_rad: float | None = None,
+    bearings: Bearings | None = None,
 ) -> Observation:
     """What the state machine sees at ``now_ns`` (monotonic ns) given the newest pose estimate.
 
     The age is that of the *frame* behind the pose (``frame_stamp_ns``): older than ``max_age_s``, missing, or
     invalid for a reason other than the landmark (stale or missing upstream input) → not fresh (HOLD). Invalid
     because the landmark is not usable in a fresh frame (:data:`LANDMARK_NOT_SEEN`) → fresh but not visible
-    (emergency). Valid and fresh → the pose.
+    (emergency). Valid and fresh → the pose, also outside Q (the state machine decides what that means).
+    ``bearings``: the newest Bearings; its per-beacon ``seen_zeta`` becomes the observation's ``seen`` when its
+    frame is at most ``max_age_s`` old (what the search turns by).
     """
     t_s = now_ns / 1e9
+    seen = None
+    if bearings is not None and now_ns - bearings.frame_stamp_ns <= max_age_s * 1e9:
+        seen = bearings.zeta if bearings.zeta is not None else bearings.seen_zeta
     if pose is None or now_ns - pose.frame_stamp_ns > max_age_s * 1e9:
         return Observation(t_s, None, False, False, mean_bearing_rad)
     if pose.valid:
         q = (float(pose.x_m), float(pose.y_m), float(pose.theta_rad))  # type: ignore[arg-type]
-        return Observation(t_s, q, True, True, mean_bearing_rad, frame_t_s=pose.frame_stamp_ns / 1e9)
+        return Observation(t_s, q, True, True, mean_bearing_rad, frame_t_s=pose.frame_stamp_ns / 1e9, seen=seen)
     if pose.status in LANDMARK_NOT_SEEN:
-        return Observation(t_s, None, True, False, mean_bearing_rad)
+        return Observation(t_s, None, True, False, mean_bearing_rad, seen=seen)
     return Observation(t_s, None, False, False, mean_bearing_rad)
 
 
@@ -259,6 +273,18 @@ def gait_command_fields(decision: Decision, gait: GaitSection, frame_stamp_ns: i
         "turn_radps": turn,
         "stop": False,
         "frame_stamp_ns": frame_stamp_ns,
+    }
+
+
+def search_fields(decision: Decision, report: SearchReport) -> dict[str, Any]:
+    """The ControllerState fields that say what the search saw and did (texts cut to the message's limits)."""
+    return {
+        "reason": decision.reason[:256],
+        "situation": None if decision.situation is None else decision.situation.value,
+        "never_seen": report.never_seen,
+        "search_s": round(report.search_s, 3),
+        "tried": report.tried[:16],
+        "failure": None if report.failure is None else report.failure[:256],
     }
 
 
@@ -298,6 +324,7 @@ class SupervisorCore:
         self._pending: GoalPlan | None = None
         self._bearings: deque[Bearings] = deque(maxlen=64)
         self._mean_bearing: float | None = None
+        self._latest_bearings: Bearings | None = None
         self._lock = threading.Lock()
 
     # -- inputs
@@ -306,8 +333,11 @@ class SupervisorCore:
         """Remember a bearings message (for snapshots and for which side the beacons were last seen)."""
         with self._lock:
             self._bearings.append(bearings)
-            if bearings.zeta is not None and bearings.status == STATUS_OK:
-                self._mean_bearing = float(np.mean(bearings.zeta))
+            if self._latest_bearings is None or bearings.frame_stamp_ns >= self._latest_bearings.frame_stamp_ns:
+                self._latest_bearings = bearings
+            seen = [z for z in (bearings.zeta or bearings.seen_zeta) if z is not None]
+            if seen:  # partial detections count: they say on which side the landmark is
+                self._mean_bearing = float(np.mean(seen))
 
     def request_goal(self, goal: Goal, now_ns: int) -> dict[str, Any]:
         """Handle a Goal request; returns the GoalReply fields. The goal takes effect at the next step."""
@@ -341,18 +371,14 @@ class SupervisorCore:
         with self._lock:
             pending, self._pending = self._pending, None
             mean_bearing = self._mean_bearing
+            latest_bearings = self._latest_bearings
         if pending is not None:
             self.plan = pending
             self.supervisor.set_goal(pending.nav, pending.sigma, now_ns / 1e9)
             self._last_moving = None
-        obs = observation(pose, now_ns, self.cfg.supervisor.max_pose_age_s, mean_bearing)
+        obs = observation(pose, now_ns, self.cfg.supervisor.max_pose_age_s, mean_bearing, latest_bearings)
         if obs.q is not None and self.plan is not None and not bool(self.plan.nav.inside([obs.q])[0]):
-            # The camera still sees the beacons, but outside the field of view the navigation function allows
-            # (Q): for the state machine that is "landmark not usable" — stop, then rotate towards where the
-            # beacons are (§IV-A.3). Handing it the pose instead keeps it in EMERGENCY_STOP for ever (the
-            # control core re-enters that state on every such sample and never reaches the rotation).
-            obs = Observation(obs.t_s, None, True, False, mean_bearing)
-            self.outside_q += 1
+            self.outside_q += 1  # the camera sees the beacons, from outside Q: the state machine searches
         decision = self.supervisor.step(obs)
         frame_stamp = pose.frame_stamp_ns if pose is not None else None
         command = gait_command_fields(decision, self.cfg.gait, frame_stamp)
@@ -374,6 +400,7 @@ class SupervisorCore:
             "switches": self.switches,
             "pose_seq": pose.seq if pose is not None else None,
             "frame_stamp_ns": frame_stamp,
+            **search_fields(decision, self.supervisor.search_report()),
         }
         return Step(decision, state, command)
 

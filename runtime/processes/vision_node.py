@@ -40,7 +40,8 @@ def bearings_fields(result: BearingResult, frame: CameraFrame) -> dict[str, Any]
     """The Bearings payload for one pipeline result (pure).
 
     ``roll_rad`` is atan of eq. 59's slope δ (the beacon line's angle in the image), None if not computed;
-    ``centroids_px`` the chosen blobs' centroids of the beacons that have one, in beacon order.
+    ``centroids_px`` the chosen blobs' centroids of the beacons that have one, in beacon order;
+    ``seen_zeta`` the per-beacon bearings of the beacons found (None for the others).
     """
     zeta = None
     status = result.status.value
@@ -53,9 +54,11 @@ def bearings_fields(result: BearingResult, frame: CameraFrame) -> dict[str, Any]
     centroids = tuple(
         (float(u), float(v)) for u, v in np.asarray(result.centroids_px, dtype=float) if math.isfinite(u + v)
     )
+    seen = tuple(float(z) if math.isfinite(z) else None for z in np.asarray(result.seen_zeta, dtype=float))
     return {
         "status": status,
         "zeta": zeta,
+        "seen_zeta": seen if zeta is None else zeta,
         "roll_rad": math.atan(roll) if math.isfinite(roll) else None,
         "centroids_px": centroids,
         "frame_seq": frame.seq,

@@ -60,6 +60,14 @@ emergency and keeps the beacons ≥ 0.06 rad inside the lens's field of view eve
 latency (a loaded machine). Starts straight in front of the goal (x = 0) are avoided: there, with ≥ 4 frames of
 latency, f₁ hunted around the goal without settling before the supervisor compensated the latency (kept as
 they were, so that the figures in docs/processes.md stay comparable)."""
+SEARCH_STARTS = [
+    ((-0.083, -1.93, 0.308), "BEACONS_RIGHT"),
+    ((0.0, -4.3, 0.1), "TOO_FAR"),
+]
+"""Outside Q, with what the supervisor must do first: 0.34 m from the goal with beacon 3 just outside the
+image (turn right: the first of the 24 random starts of issue "Start anywhere" that never moved), and 4.3 m in
+front of the landmark, beyond the range barrier ζ₁ − ζ₃ = ζ_d (walk towards it)."""
+ALL_STARTS = STARTS + [s for s, _ in SEARCH_STARTS]
 PARALLEL = 1 if netns.vcan_available() else 3
 """Graphs at a time: each udp_multicast run has a bus of its own (a free port); runs on vcan0 would share it."""
 RUN_DURATION_S = 60.0  # up's own bound from the goal being set
@@ -197,6 +205,16 @@ def test_outcome_from_truth_and_controller_state() -> None:
     far.add_truth(truth(0, 0.0, -1.62, 0.0))
     far.add_state(state(0, "done", 1))
     assert not far.outcome(10**8).reached  # DONE by the estimate, but 2 cm > 1 cm from the truth
+    lost = OutcomeTracker((0.0, -1.6, 0.0), 0.1, 0.1)
+    lost.set_goal((0.0, -1.6, 0.0), 0)
+    lost.add_truth(truth(0, 3.0, -0.5, 1.0, visible=False))  # put down facing away: not a loss of view
+    lost.add_state(ControllerState(source="supervisor", epoch_ns=1, seq=1, stamp_ns=10**8, mode="failed",
+                                   u_forward_mps=0.0, u_turn_radps=0.0, never_seen=(1, 2, 3), search_s=13.7,
+                                   tried=("NOTHING_SEEN",), failure="no beacon seen in 6.60 rad of rotation"))
+    o = lost.outcome(2 * 10**8)
+    assert lost.failed_ns == 10**8 and not o.reached and not o.visibility_lost
+    assert o.start == [3.0, -0.5, 1.0] and o.never_seen == [1, 2, 3] and o.search_s == 13.7
+    assert o.failure == "no beacon seen in 6.60 rad of rotation" and o.tried == ["NOTHING_SEEN"]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -306,14 +324,14 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[Run]]:
     except netns.CanTestBusUnavailableError as e:
         pytest.skip(f"no cross-process CAN bus: {e}")
     base = tmp_path_factory.mktemp("up")
-    all_runs = [Run(s, base / f"run{i}") for i, s in enumerate(STARTS)]
+    all_runs = [Run(s, base / f"run{i}") for i, s in enumerate(ALL_STARTS)]
     for r in all_runs:
         r.workdir.mkdir()
     first = all_runs[0]
     first.port, first.can_port = free_port(), free_udp_port()
     pending = list(all_runs)
     active: list[Run] = []
-    deadline = time.monotonic() + RUN_TIMEOUT_S * len(STARTS) / PARALLEL + 60
+    deadline = time.monotonic() + RUN_TIMEOUT_S * len(ALL_STARTS) / PARALLEL + 60
     try:
         first.sniffer = BusSniffer(netns.can_test_bus_config(port=first.can_port))
         while pending or active:
@@ -379,6 +397,24 @@ def test_reaches_the_goal_without_losing_the_landmark(runs: list[Run], index: in
     assert o["switches"] >= 1, context  # started on f̄₂ and crossed the stable-manifold approximation
     assert o["stopped_by"] == "done"
     assert all(code == 0 for code in o["exit_codes"].values()), context
+
+
+@pytest.mark.parametrize("index", range(len(SEARCH_STARTS)), ids=[f"start={s}" for s, _ in SEARCH_STARTS])
+def test_from_outside_q_searches_then_reaches_the_goal(runs: list[Run], index: int) -> None:
+    """A start where the landmark is not usable: the goal is taken at once, the search does what the bearings
+    call for (turn the short way, or walk into range), then the run reaches the goal as from inside Q."""
+    start, situation = SEARCH_STARTS[index]
+    r = runs[len(STARTS) + index]
+    o = r.outcome
+    context = f"start {r.start}: exit {r.rc}, outcome {json.dumps(o)}\n{r.stderr.read_text()[-2000:]}"
+    assert r.rc == 0, context
+    assert o["reached"] and o["done"] and o["stopped_by"] == "done", context
+    assert o["final_position_error_m"] <= FINAL_POSITION_M, context
+    assert o["start"] == pytest.approx(list(start), abs=0.02), context  # the true start, before any search
+    assert o["tried"] and o["tried"][0] == situation, context
+    assert o["search_s"] > 0 and o["failure"] is None and o["never_seen"] == [], context
+    assert not o["visibility_lost"], context  # once found, the landmark stayed in view
+    assert o["modes"].get("emergency_rotate", 0.0) < 0.5 * o["duration_s"], context  # no endless spin
 
 
 @pytest.mark.parametrize("index", range(len(STARTS)), ids=[f"start={s}" for s in STARTS])

@@ -298,3 +298,50 @@ def test_switches_count_f2_f1_changes_and_a_new_goal_restarts_on_f2() -> None:
     core.set_plan(sup.plan_goal(CFG, pose=(0.2, -1.8, 0.0)))
     again = core.step(pose_msg(tuple(q), T0 + 10**11), T0 + 10**11 + 1)  # type: ignore[arg-type]
     assert again.state["mode"] == "f2" and again.state["goal"] == (0.2, -1.8, 0.0)
+
+
+# -- the search from a partly seen landmark (issue "Start anywhere")
+
+
+def partial_bearings(seen: tuple[float | None, float | None, float | None], frame_ns: int, seq: int = 0) -> Bearings:
+    return Bearings(**header(seq, frame_ns), status="MISSING_BEACON", seen_zeta=seen, frame_seq=seq,
+                    frame_stamp_ns=frame_ns)  # fmt: skip
+
+
+def test_observation_carries_the_per_beacon_bearings_of_a_fresh_frame() -> None:
+    b = partial_bearings((1.9, None, None), T0)
+    obs = sup.observation(pose_msg(None, T0, status="MISSING_BEACON"), T0 + 10**7, MAX_AGE_S, None, b)
+    assert obs.fresh and not obs.visible and obs.seen == (1.9, None, None)
+    old = sup.observation(pose_msg(None, T0, status="MISSING_BEACON"), T0 + 10**9, MAX_AGE_S, None, b)
+    assert old.seen is None  # an old frame says nothing about where the beacons are now
+
+
+def test_one_beacon_seen_on_the_left_edge_turns_right_towards_the_others() -> None:
+    """(−1, −3, 0.3): only b1 in the image; b2 and b3 lie to its right. The search turns right (it used to
+    default to a left turn of 5.3 rad)."""
+    core = sup.SupervisorCore(CFG)
+    core.set_plan(sup.plan_goal(CFG, pose=GOAL))
+    step = None
+    for k in range(30):
+        t = T0 + int(k / 30 * 1e9)
+        core.add_bearings(partial_bearings((math.pi / 2 - 0.465, None, None), t, seq=k))
+        step = core.step(pose_msg(None, t, status="MISSING_BEACON", seq=k), t)
+    assert step is not None and step.state["mode"] == "emergency_rotate"
+    assert step.command["turn_radps"] < 0 and step.command["forward_mps"] == 0.0
+    assert step.state["situation"] == "BEACONS_RIGHT" and step.state["never_seen"] == (2, 3)
+    assert step.state["tried"] == ("BEACONS_RIGHT",) and step.state["search_s"] > 0
+    ControllerState(**header(), **step.state)  # a valid message
+
+
+def test_a_visible_pose_beyond_the_range_barrier_walks_forwards_not_spins() -> None:
+    core = sup.SupervisorCore(CFG)
+    core.set_plan(sup.plan_goal(CFG, pose=GOAL))
+    q = (0.0, -4.3, 0.0)
+    z = tuple(float(v) for v in camera_map(np.asarray(q), sup.landmark_from_config(CFG)))
+    step = None
+    for k in range(30):
+        t = T0 + int(k / 30 * 1e9)
+        core.add_bearings(bearings_msg(z, t, seq=k))  # type: ignore[arg-type]
+        step = core.step(pose_msg(q, t, seq=k), t)
+    assert step is not None and step.state["mode"] == "recover" and step.state["situation"] == "TOO_FAR"
+    assert step.command["speed_level"] > 0 and "range barrier" in step.state["reason"]

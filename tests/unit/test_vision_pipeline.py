@@ -211,3 +211,37 @@ def test_result_json(renderer: Renderer, pipe: BeaconPipeline) -> None:
     assert ok["status"] == "OK" and len(ok["zeta"]) == 3  # type: ignore[arg-type]
     missing = pipe(renderer.render((0.0, -1.5, -0.5)).image).to_json()
     assert missing["zeta"] is None and missing["status"] == "MISSING_BEACON"
+
+
+@pytest.mark.parametrize(("q", "missing"), [
+    ((-1.0, -3.0, 0.3), {2, 3}),  # turned left of the landmark: b2, b3 beyond the right edge
+    ((-0.083, -1.93, 0.308), {3}),
+    ((0.0, -2.0, 0.7), {2, 3}),
+    ((0.0, -2.0, -0.7), {1, 2}),
+])
+def test_a_partly_seen_landmark_gives_the_bearings_of_the_beacons_found(
+    renderer: Renderer, pipe: BeaconPipeline, q: tuple[float, float, float], missing: set[int]
+) -> None:
+    """MISSING_BEACON still reports where the other beacons are (``seen_zeta``), for the search."""
+    f = renderer.render(q, Disturbance(), seed=3)
+    res = pipe(f.image, name="render")
+    in_lens = {i + 1 for i, z in enumerate(f.zeta_true) if abs(z - math.pi / 2) < math.atan(320 / 520) - 0.02}
+    assert {1, 2, 3} - in_lens == missing  # the scene is what the test says
+    assert res.status in (Status.MISSING_BEACON, Status.AT_IMAGE_EDGE), res.detail
+    for i in range(3):
+        if i + 1 in missing and res.status is Status.MISSING_BEACON:
+            assert math.isnan(res.seen_zeta[i])
+        elif i + 1 not in missing:
+            assert bearing_error_deg(res.seen_zeta[i], f.zeta_true[i]) < 0.3
+    assert res.to_json()["seen_zeta"] == [None if math.isnan(z) else float(z) for z in res.seen_zeta]
+
+
+def test_an_ok_frame_has_seen_zeta_equal_to_zeta(renderer: Renderer, pipe: BeaconPipeline) -> None:
+    res = pipe(renderer.render((0.0, -2.0, 0.0), Disturbance()).image)
+    assert res.status is Status.OK and res.zeta is not None
+    np.testing.assert_array_equal(res.seen_zeta, res.zeta)
+
+
+def test_nothing_seen_has_no_bearings(renderer: Renderer, pipe: BeaconPipeline) -> None:
+    res = pipe(renderer.render((0.0, -2.0, math.pi), Disturbance()).image)  # facing away
+    assert res.status is Status.MISSING_BEACON and np.isnan(res.seen_zeta).all()

@@ -1,0 +1,209 @@
+"""``rhex-servo bench start-anywhere``: the deployed graph (``up --sim``) from starts nobody picked.
+
+Draws ``--runs`` start poses at random (numpy ``default_rng(--seed)``, one pose at a time: x, y, θ uniform,
+rejecting starts within ``--min-goal-distance-m`` of the goal's position), runs ``rhex-servo up --sim
+--headless --start X Y T`` for each, one after the other (a run is the whole process graph: running two at once
+on a small machine would measure the machine), and writes
+
+* ``runs.jsonl`` — one line per run: the start, the exit code and the outcome ``up`` printed;
+* ``summary.json`` — how many runs reached the goal, failed their search (exit 5, with the reason), did not
+  reach it in ``--duration``, or failed otherwise; time to goal and time searching;
+* ``report.md`` — the same as a table, with the command line and the machine.
+
+Regions (``--region``): ``box`` — x ∈ [−2.5, 2.5] m, y ∈ [−4, −0.5] m, θ ∈ [−0.8, 0.8] rad in front of the
+landmark (beacons on the x axis, the robot looking along +y); ``disc`` — within 4 m of the landmark's middle
+beacon, in front of it (y ≤ −0.3 m), θ ∈ [−0.8, 0.8] rad.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REGIONS = ("box", "disc")
+
+
+def draw_starts(
+    n: int, seed: int, region: str, goal: tuple[float, float, float], min_goal_distance_m: float
+) -> list[tuple[float, float, float]]:
+    """``n`` start poses of ``region`` drawn one at a time from ``default_rng(seed)`` (see the module doc)."""
+    if region not in REGIONS:
+        raise ValueError(f"region must be one of {REGIONS}, got {region!r}")
+    rng = np.random.default_rng(seed)
+    out: list[tuple[float, float, float]] = []
+    while len(out) < n:
+        if region == "box":
+            x, y, th = rng.uniform(-2.5, 2.5), rng.uniform(-4.0, -0.5), rng.uniform(-0.8, 0.8)
+        else:
+            r, a, th = 4.0 * math.sqrt(rng.uniform()), rng.uniform(-math.pi, 0.0), rng.uniform(-0.8, 0.8)
+            x, y = r * math.cos(a), r * math.sin(a)
+            if y > -0.3:
+                continue
+        if math.hypot(x - goal[0], y - goal[1]) < min_goal_distance_m:
+            continue
+        out.append((round(float(x), 3), round(float(y), 3), round(float(th), 3)))
+    return out
+
+
+def classify(code: int, outcome: dict[str, Any] | None) -> str:
+    """reached | search_failed | not_reached | not_up | failed (the exit codes of ``up``)."""
+    if not outcome:
+        return "failed"
+    return {0: "reached", 5: "search_failed", 4: "not_reached", 3: "not_up"}.get(code, "failed")
+
+
+def run_one(start: tuple[float, float, float], duration_s: float, extra: list[str]) -> dict[str, Any]:
+    argv = [sys.executable, "-m", "runtime.cli", "up", "--sim", "--headless", "--duration", f"{duration_s:g}",
+            "--start", *(f"{v:g}" for v in start), *extra]
+    t0 = time.monotonic()
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=duration_s + 180)
+    outcome = None
+    for line in reversed(proc.stdout.splitlines()):
+        if line.startswith("{"):
+            outcome = json.loads(line)
+            break
+    errors = [ln for ln in proc.stderr.splitlines() if '"level": "error"' in ln][-3:]
+    return {
+        "start": list(start),
+        "exit_code": proc.returncode,
+        "result": classify(proc.returncode, outcome),
+        "wall_s": round(time.monotonic() - t0, 1),
+        "outcome": outcome,
+        "errors": errors,
+    }
+
+
+def spun_whole_run(outcome: dict[str, Any] | None) -> bool:
+    """True if the robot did nothing but rotate in place (≥ 90 % of the run in emergency_rotate)."""
+    if not outcome:
+        return False
+    modes = outcome.get("modes") or {}
+    total = sum(modes.values())
+    return total > 0 and modes.get("emergency_rotate", 0.0) >= 0.9 * total
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(rows)
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r["result"]] = counts.get(r["result"], 0) + 1
+    reached = [r["outcome"] for r in rows if r["result"] == "reached"]
+    t_goal = [o["duration_s"] for o in reached if o.get("duration_s") is not None]
+    search = [r["outcome"]["search_s"] for r in rows if r["outcome"]]
+    needed_search = sum(1 for r in rows if r["outcome"] and r["outcome"].get("tried"))
+    no_pose = sum(1 for r in rows if any("no valid pose" in e for e in r["errors"]))
+
+    def stats(v: list[float]) -> dict[str, float] | None:
+        if not v:
+            return None
+        a = np.asarray(v, dtype=float)
+        return {"mean": round(float(a.mean()), 2), "median": round(float(np.median(a)), 2),
+                "p90": round(float(np.percentile(a, 90)), 2), "max": round(float(a.max()), 2)}
+
+    return {
+        "runs": n,
+        "counts": counts,
+        "reached_rate": round(counts.get("reached", 0) / n, 4) if n else None,
+        "started_outside_q_or_searched": needed_search,
+        "ended_no_valid_pose": no_pose,
+        "spun_whole_run": sum(1 for r in rows if spun_whole_run(r["outcome"])),
+        "time_to_goal_s": stats(t_goal),
+        "search_s": stats(search),
+        "final_position_error_m": stats([o["final_position_error_m"] for o in reached]),
+        "failures": [
+            {"start": r["start"], "result": r["result"], "exit_code": r["exit_code"],
+             "failure": (r["outcome"] or {}).get("failure"), "never_seen": (r["outcome"] or {}).get("never_seen"),
+             "tried": (r["outcome"] or {}).get("tried"), "errors": r["errors"][-1:]}
+            for r in rows if r["result"] != "reached"
+        ],
+    }
+
+
+def machine() -> str:
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
+    return (f"{platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+            f"load average {load[0]:.2f} at start")
+
+
+def report(args: argparse.Namespace, summary: dict[str, Any], rows: list[dict[str, Any]], where: str) -> str:
+    lines = [
+        f"# `up --sim` from {summary['runs']} random starts ({args.region}, seed {args.seed})",
+        "",
+        f"Command: `rhex-servo bench start-anywhere {' '.join(args.argv)}`  ",
+        f"Machine: {where}",
+        "",
+        f"Reached: **{summary['counts'].get('reached', 0)} / {summary['runs']}**; counts {summary['counts']}; "
+        f"ended with 'no valid pose': {summary['ended_no_valid_pose']}; spun the whole run: "
+        f"{summary['spun_whole_run']}; runs that searched or recovered first: "
+        f"{summary['started_outside_q_or_searched']}.",
+        "",
+        "| start (x, y, θ) | result | time to goal s | search s | tried | final error cm | path m |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        o = r["outcome"] or {}
+        err = o.get("final_position_error_m")
+        lines.append(
+            f"| {tuple(r['start'])} | {r['result']} | {o.get('duration_s')} | {o.get('search_s')} | "
+            f"{' → '.join(o.get('tried') or []) or '—'} | {'' if err is None else round(100 * err, 1)} | "
+            f"{o.get('path_length_m')} |"
+        )
+    if summary["failures"]:
+        lines += ["", "## Not reached", ""]
+        for f in summary["failures"]:
+            lines.append(f"- {tuple(f['start'])}: {f['result']} (exit {f['exit_code']}): {f['failure'] or f['errors']}")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="rhex-servo bench start-anywhere", description=__doc__.split("\n")[0])
+    p.add_argument("--runs", type=int, default=24)
+    p.add_argument("--seed", type=int, default=20261217)
+    p.add_argument("--region", choices=REGIONS, default="box")
+    p.add_argument("--duration", type=float, default=120.0, help="each run's --duration (s)")
+    p.add_argument("--min-goal-distance-m", type=float, default=0.3)
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--force", action="store_true", help="overwrite DIR's outputs")
+    p.add_argument("up_args", nargs="*", help="more arguments for `up` (after --), e.g. --set k=v")
+    args = p.parse_args(argv)
+    args.argv = list(argv if argv is not None else sys.argv[1:])
+    if args.runs < 1:
+        p.error("--runs must be ≥ 1")
+    out = Path(args.out)
+    if (out / "runs.jsonl").exists() and not args.force:
+        p.error(f"{out / 'runs.jsonl'} exists (use --force to overwrite)")
+    out.mkdir(parents=True, exist_ok=True)
+    where = machine()
+    starts = draw_starts(args.runs, args.seed, args.region, (0.0, -1.6, 0.0), args.min_goal_distance_m)
+    rows: list[dict[str, Any]] = []
+    with (out / "runs.jsonl").open("w") as fh:
+        for i, start in enumerate(starts, 1):
+            row = run_one(start, args.duration, args.up_args)
+            rows.append(row)
+            fh.write(json.dumps(row, ensure_ascii=False) + "\n")
+            fh.flush()
+            o = row["outcome"] or {}
+            print(f"[{i}/{len(starts)}] {start}: {row['result']} in {o.get('duration_s')} s "
+                  f"(search {o.get('search_s')} s, {o.get('tried')}) {o.get('failure') or ''}", flush=True)
+    summary = summarise(rows)
+    summary["command"] = "rhex-servo bench start-anywhere " + " ".join(args.argv)
+    summary["machine"] = where
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, ensure_ascii=False) + "\n")
+    (out / "report.md").write_text(report(args, summary, rows, where))
+    print(json.dumps({k: summary[k] for k in ("runs", "counts", "reached_rate", "ended_no_valid_pose",
+                                                "spun_whole_run")}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
