@@ -30,29 +30,9 @@ from typing import Any
 
 import numpy as np
 
+from sim_backend.starts import draw_starts
+
 REGIONS = ("box", "disc")
-
-
-def draw_starts(
-    n: int, seed: int, region: str, goal: tuple[float, float, float], min_goal_distance_m: float
-) -> list[tuple[float, float, float]]:
-    """``n`` start poses of ``region`` drawn one at a time from ``default_rng(seed)`` (see the module doc)."""
-    if region not in REGIONS:
-        raise ValueError(f"region must be one of {REGIONS}, got {region!r}")
-    rng = np.random.default_rng(seed)
-    out: list[tuple[float, float, float]] = []
-    while len(out) < n:
-        if region == "box":
-            x, y, th = rng.uniform(-2.5, 2.5), rng.uniform(-4.0, -0.5), rng.uniform(-0.8, 0.8)
-        else:
-            r, a, th = 4.0 * math.sqrt(rng.uniform()), rng.uniform(-math.pi, 0.0), rng.uniform(-0.8, 0.8)
-            x, y = r * math.cos(a), r * math.sin(a)
-            if y > -0.3:
-                continue
-        if math.hypot(x - goal[0], y - goal[1]) < min_goal_distance_m:
-            continue
-        out.append((round(float(x), 3), round(float(y), 3), round(float(th), 3)))
-    return out
 
 
 def classify(code: int, outcome: dict[str, Any] | None) -> str:

@@ -1,4 +1,10 @@
-"""``rhex-servo campaign PROBLEM --runs N --seed S --out DIR [--jobs J]``."""
+"""``rhex-servo campaign PROBLEM --runs N --seed S --out DIR [--jobs J]``.
+
+PROBLEM ``norm``, ``single-beacon``, ``three-beacon``: the idealised hybrid controller in the batch simulator
+(noise-free bearings, continuous speeds unless asked). PROBLEM ``stack``: the deployed controller through the
+lockstep twin of the whole graph (``runtime/twin.py``, ``runtime/stack_campaign.py``) with ``--level``,
+``--starts``, ``--duration``, ``--no-disturbances`` and ``--set`` for the robot's configuration.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime.config import ConfigError, add_config_arguments
 from sim_backend.campaign import PROBLEMS, SIGMAS, CampaignSpec, build_navigation, run_campaign
 from sim_backend.reporting import write_campaign
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("problem", choices=PROBLEMS)
+    p.add_argument("problem", choices=(*PROBLEMS, "stack"))
     p.add_argument("--runs", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="output directory")
@@ -34,6 +41,15 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", type=int, default=6, help="trajectories kept for the figures")
     p.add_argument("--nav", action="append", default=[], metavar="KEY=VALUE",
                    help="navigation-function parameter, e.g. subtended_weight=10, k=2, kappa=1000, fov_half_rad=0.5")
+    g = p.add_argument_group("stack (the deployed loop through the lockstep twin)")
+    g.add_argument("--level", choices=("bearings", "pixels"), default="bearings",
+                   help="camera model: bearings (projection + measured noise) or pixels (render + vision)")
+    g.add_argument("--starts", default="uniform-q",
+                   help="uniform-q (uniform over Q), box, disc (sim_backend/starts.py), or a file of 'x y theta' lines")
+    g.add_argument("--duration", type=float, default=120.0, help="each run's bound in simulated seconds")
+    g.add_argument("--no-disturbances", action="store_true", help="noise, drops, jitter, slip and stride off")
+    g.add_argument("--force", action="store_true", help="overwrite the outputs in --out")
+    add_config_arguments(p)
 
 
 def _nav_overrides(items: list[str]) -> dict[str, float]:
@@ -58,7 +74,36 @@ def _bar(done: int, total: int) -> None:
     sys.stderr.flush()
 
 
+def run_stack_command(args: argparse.Namespace) -> int:
+    from runtime.stack_campaign import StackSpec, progress_bar, run_stack, write
+    from runtime.twin import Disturbances
+
+    if (args.out / "runs.jsonl").exists() and not args.force:
+        print(f"rhex-servo campaign stack: {args.out / 'runs.jsonl'} exists (use --force to overwrite)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    try:
+        spec = StackSpec(
+            runs=args.runs, seed=args.seed, level=args.level, starts=args.starts, duration_s=args.duration,
+            overrides=tuple(args.overrides), config_path=args.config,
+            disturbances=Disturbances.none() if args.no_disturbances else Disturbances(),
+        )
+        spec.config()  # fail early, naming the bad key
+    except (ValueError, ConfigError) as e:
+        print(f"rhex-servo campaign stack: {e}", file=sys.stderr)
+        return 2
+    rows = run_stack(spec, jobs=max(1, args.jobs), progress=progress_bar)
+    command = "rhex-servo campaign " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["campaign"] else sys.argv[1:])
+    files = write(rows, spec, args.out, command)
+    summary = json.loads(files[1].read_text())
+    print(json.dumps({k: summary[k] for k in ("runs", "counts", "success_rate", "visibility_violations")}))
+    print("wrote " + ", ".join(str(f) for f in files), file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.problem == "stack":
+        return run_stack_command(args)
     try:
         spec = CampaignSpec(
             problem=args.problem, runs=args.runs, seed=args.seed, sigma=args.sigma, order=args.order,

@@ -36,8 +36,9 @@ BAD_FRAME = "BAD_FRAME"
 NO_BEARINGS = "NO_BEARINGS"
 
 
-def bearings_fields(result: BearingResult, frame: CameraFrame) -> dict[str, Any]:
-    """The Bearings payload for one pipeline result (pure).
+def bearings_fields(result: BearingResult, frame_seq: int, capture_stamp_ns: int) -> dict[str, Any]:
+    """The Bearings payload for one pipeline result on the frame ``frame_seq`` captured at ``capture_stamp_ns``
+    (pure; the lockstep twin calls it too).
 
     ``roll_rad`` is atan of eq. 59's slope δ (the beacon line's angle in the image), None if not computed;
     ``centroids_px`` the chosen blobs' centroids of the beacons that have one, in beacon order;
@@ -61,8 +62,8 @@ def bearings_fields(result: BearingResult, frame: CameraFrame) -> dict[str, Any]
         "seen_zeta": seen if zeta is None else zeta,
         "roll_rad": math.atan(roll) if math.isfinite(roll) else None,
         "centroids_px": centroids,
-        "frame_seq": frame.seq,
-        "frame_stamp_ns": frame.capture_stamp_ns,
+        "frame_seq": frame_seq,
+        "frame_stamp_ns": capture_stamp_ns,
     }
 
 
@@ -113,7 +114,7 @@ def main(node: Node) -> int:
             out.publish(status=BAD_FRAME, frame_seq=frame.seq, frame_stamp_ns=frame.capture_stamp_ns)
             node.heartbeat(healthy=True, status=str(e)[:200])
             continue
-        out.publish(**bearings_fields(result, frame))
+        out.publish(**bearings_fields(result, frame.seq, frame.capture_stamp_ns))
         node.counters[f"status.{result.status.value}"] += 1
         node.heartbeat(healthy=True, status=result.status.value)
     return EXIT_OK

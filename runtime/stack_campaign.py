@@ -1,0 +1,247 @@
+"""``rhex-servo campaign stack``: the deployed controller, through the lockstep twin, from starts nobody picked.
+
+Each run is :func:`runtime.twin.run_twin` — the cores of every process of ``up --sim`` (vision or its
+bearings-level camera, pose, the supervisor's core, the driver's core with its deadman, the motor stack, the
+robot) on a simulated clock with the graph's latencies and default disturbances — from one start of the
+chosen region (``sim_backend.starts``). Starts come from ``default_rng(seed)``; each run's disturbances from
+``SeedSequence(seed).spawn(runs)``, so the results do not depend on ``--jobs``.
+
+Outputs in ``--out``: ``runs.jsonl`` (one line per run: start, result, the outcome ``up`` would print, wall
+time), ``summary.json`` and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from runtime.config import RobotConfig, load_config
+from runtime.processes.supervisor import plan_goal
+from runtime.twin import LEVELS, Disturbances, run_twin
+from sim_backend.starts import REGIONS, draw_starts, read_starts
+
+RESULTS = ("reached", "search_failed", "not_reached")
+
+
+@dataclass(frozen=True)
+class StackSpec:
+    """What a stack campaign runs (everything needed to repeat it)."""
+
+    runs: int
+    seed: int
+    level: str = "bearings"
+    starts: str = "uniform-q"
+    duration_s: float = 120.0
+    overrides: tuple[str, ...] = ()
+    config_path: str | None = None
+    disturbances: Disturbances = field(default_factory=Disturbances)
+
+    def __post_init__(self) -> None:
+        if self.runs < 1:
+            raise ValueError(f"runs must be ≥ 1, got {self.runs}")
+        if self.level not in LEVELS:
+            raise ValueError(f"level must be one of {LEVELS}, got {self.level!r}")
+        if self.starts not in REGIONS and not Path(self.starts).is_file():
+            raise ValueError(f"starts must be one of {', '.join(REGIONS)} or a file of starts, got {self.starts!r}")
+        if not self.duration_s > 0:
+            raise ValueError(f"duration_s must be > 0, got {self.duration_s}")
+
+    def config(self) -> RobotConfig:
+        return load_config(self.config_path, self.overrides)
+
+
+def plan_starts(spec: StackSpec, cfg: RobotConfig) -> list[tuple[float, float, float]]:
+    """The campaign's start poses (the region's first ``runs`` draws, or the file's first ``runs`` lines)."""
+    goal = tuple(float(v) for v in cfg.supervisor.goal)
+    if spec.starts in REGIONS:
+        nav = plan_goal(cfg, pose=goal).nav
+        return draw_starts(spec.runs, spec.seed, spec.starts, goal, inside_q=lambda q: bool(nav.inside([q])[0]))  # type: ignore[arg-type]
+    starts = read_starts(spec.starts)
+    if len(starts) < spec.runs:
+        raise ValueError(f"{spec.starts}: {len(starts)} starts, {spec.runs} runs asked for")
+    return starts[: spec.runs]
+
+
+def classify(outcome: dict[str, Any]) -> str:
+    if outcome["reached"]:
+        return "reached"
+    if outcome["stopped_by"] == "failed":
+        return "search_failed"
+    return "not_reached"
+
+
+def _one(args: tuple[StackSpec, int, tuple[float, float, float], int]) -> dict[str, Any]:
+    spec, index, start, seed = args
+    t0 = time.perf_counter()
+    run = run_twin(spec.config(), start, level=spec.level, seed=seed, duration_s=spec.duration_s,
+                   disturbances=spec.disturbances)  # fmt: skip
+    o = asdict(run.outcome)
+    return {
+        "index": index,
+        "start": list(start),
+        "seed": seed,
+        "result": classify(o),
+        "outcome": {k: o[k] for k in (
+            "reached", "done", "stopped_by", "final_position_error_m", "final_heading_error_rad", "duration_s",
+            "path_length_m", "arc_length_ratio", "switches", "emergencies", "holds", "visibility_lost",
+            "visibility_lost_samples", "truth_samples", "search_s", "failure", "never_seen", "tried", "modes",
+            "final_pose", "goal",
+        )},
+        "frames": run.frames,
+        "frames_dropped": run.frames_dropped,
+        "rejected": run.rejected,
+        "wall_s": round(time.perf_counter() - t0, 3),
+    }
+
+
+def run_stack(spec: StackSpec, jobs: int = 1, progress: Callable[[int, int], None] | None = None
+              ) -> list[dict[str, Any]]:
+    """Run the campaign; rows in start order whatever ``jobs``."""
+    cfg = spec.config()
+    starts = plan_starts(spec, cfg)
+    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(spec.seed).spawn(len(starts))]
+    tasks = [(spec, i, s, seeds[i]) for i, s in enumerate(starts)]
+    rows: list[dict[str, Any]] = []
+    if jobs <= 1:
+        results: Iterable[dict[str, Any]] = map(_one, tasks)
+        for row in results:
+            rows.append(row)
+            if progress:
+                progress(len(rows), len(tasks))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for row in pool.map(_one, tasks, chunksize=1):
+                rows.append(row)
+                if progress:
+                    progress(len(rows), len(tasks))
+    return sorted(rows, key=lambda r: r["index"])
+
+
+def _stats(values: list[float]) -> dict[str, float] | None:
+    v = [x for x in values if x is not None and math.isfinite(x)]
+    if not v:
+        return None
+    a = np.asarray(v, dtype=float)
+    return {"mean": round(float(a.mean()), 4), "median": round(float(np.median(a)), 4),
+            "p90": round(float(np.percentile(a, 90)), 4), "max": round(float(a.max()), 4), "n": len(v)}  # fmt: skip
+
+
+def summarise(rows: list[dict[str, Any]], spec: StackSpec) -> dict[str, Any]:
+    n = len(rows)
+    counts = {r: sum(1 for x in rows if x["result"] == r) for r in RESULTS}
+    reached = [x["outcome"] for x in rows if x["result"] == "reached"]
+    goal = rows[0]["outcome"]["goal"] if rows else [0.0, 0.0, 0.0]
+    by_distance: dict[str, dict[str, Any]] = {}
+    for lo, hi in ((0.0, 1.0), (1.0, 2.0), (2.0, 3.0), (3.0, math.inf)):
+        sel = [x for x in rows if lo <= math.hypot(x["start"][0] - goal[0], x["start"][1] - goal[1]) < hi]
+        if sel:
+            ok = [x["outcome"] for x in sel if x["result"] == "reached"]
+            by_distance[f"{lo:g}-{hi:g} m"] = {
+                "runs": len(sel),
+                "reached": len(ok),
+                "arc_length_ratio": _stats([o["arc_length_ratio"] for o in ok]),
+            }
+    searched = [x for x in rows if x["outcome"]["tried"]]
+    return {
+        "runs": n,
+        "level": spec.level,
+        "starts": spec.starts,
+        "seed": spec.seed,
+        "duration_s": spec.duration_s,
+        "disturbances": asdict(spec.disturbances),
+        "overrides": list(spec.overrides),
+        "counts": counts,
+        "success_rate": round(counts["reached"] / n, 4) if n else None,
+        "searched_first": len(searched),
+        "searched_first_reached": sum(1 for x in searched if x["result"] == "reached"),
+        "visibility_violations": sum(1 for x in rows if x["outcome"]["visibility_lost"]),
+        "final_position_error_m": _stats([o["final_position_error_m"] for o in reached]),
+        "final_heading_error_rad": _stats([o["final_heading_error_rad"] for o in reached]),
+        "time_to_goal_s": _stats([o["duration_s"] for o in reached]),
+        "path_length_m": _stats([o["path_length_m"] for o in reached]),
+        "arc_length_ratio": _stats([o["arc_length_ratio"] for o in reached]),
+        "search_s": _stats([x["outcome"]["search_s"] for x in searched]),
+        "emergencies": _stats([float(x["outcome"]["emergencies"]) for x in rows]),
+        "by_start_distance": by_distance,
+        "failures": [
+            {"start": x["start"], "result": x["result"], "failure": x["outcome"]["failure"],
+             "never_seen": x["outcome"]["never_seen"], "tried": x["outcome"]["tried"],
+             "final_position_error_m": x["outcome"]["final_position_error_m"]}
+            for x in rows if x["result"] != "reached"
+        ],
+        "wall_s_per_run": _stats([x["wall_s"] for x in rows]),
+    }
+
+
+def machine() -> str:
+    load = os.getloadavg()
+    return (f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+            f"load average {load[0]:.2f}")  # fmt: skip
+
+
+def report(summary: dict[str, Any], command: str, where: str) -> str:
+    s = summary
+    lines = [
+        f"# Stack campaign: {s['runs']} runs, {s['level']} level, starts {s['starts']}, seed {s['seed']}",
+        "",
+        f"Command: `{command}`  ",
+        f"Machine: {where}  ",
+        f"Disturbances: {s['disturbances']}",
+        "",
+        f"- success: **{s['counts']['reached']} / {s['runs']}** ({100 * (s['success_rate'] or 0):.1f} %); "
+        f"search failed {s['counts']['search_failed']}, not reached in {s['duration_s']:g} s "
+        f"{s['counts']['not_reached']}",
+        f"- started outside Q or searched first: {s['searched_first']}, of which reached "
+        f"{s['searched_first_reached']}",
+        f"- visibility violations (runs that lost a beacon after first servoing): {s['visibility_violations']}",
+    ]
+    for key, unit in (("final_position_error_m", "m"), ("final_heading_error_rad", "rad"),
+                      ("time_to_goal_s", "s"), ("path_length_m", "m"), ("arc_length_ratio", ""),
+                      ("search_s", "s")):  # fmt: skip
+        st = s[key]
+        if st:
+            lines.append(f"- {key}: mean {st['mean']} {unit}, median {st['median']}, p90 {st['p90']}, max {st['max']}")
+    lines += ["", "| start distance | runs | reached | arc ratio mean |", "|---|---|---|---|"]
+    for k, v in s["by_start_distance"].items():
+        ar = v["arc_length_ratio"]
+        lines.append(f"| {k} | {v['runs']} | {v['reached']} | {ar['mean'] if ar else '—'} |")
+    if s["failures"]:
+        lines += ["", "## Not reached", ""]
+        for f in s["failures"]:
+            lines.append(f"- {tuple(f['start'])}: {f['result']}: {f['failure'] or 'ran out of time'}"
+                         f" (never seen {f['never_seen']}, tried {f['tried']})")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def write(rows: list[dict[str, Any]], spec: StackSpec, out: Path, command: str) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    where = machine()
+    summary = summarise(rows, spec)
+    summary["command"] = command
+    summary["machine"] = where
+    paths = [out / "runs.jsonl", out / "summary.json", out / "report.md"]
+    with paths[0].open("w") as fh:
+        for r in rows:
+            fh.write(json.dumps(r, ensure_ascii=False) + "\n")
+    paths[1].write_text(json.dumps(summary, indent=2, ensure_ascii=False) + "\n")
+    paths[2].write_text(report(summary, command, where))
+    return paths
+
+
+def progress_bar(done: int, total: int) -> None:
+    n = int(30 * done / total)
+    sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {done}/{total} runs")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()

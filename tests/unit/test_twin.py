@@ -1,0 +1,117 @@
+"""The lockstep twin (runtime/twin.py) and the stack campaign over it (runtime/stack_campaign.py)."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from runtime.config import load_config
+from runtime.stack_campaign import StackSpec, plan_starts, run_stack, summarise, write
+from runtime.twin import BearingsCamera, Disturbances, Latencies, Twin, run_twin
+from vision.pipeline import Status
+
+CFG = load_config(None, [])
+
+
+def test_from_inside_q_reaches_the_goal_with_default_disturbances() -> None:
+    r = run_twin(CFG, (0.4, -2.4, 0.15), seed=1)
+    o = r.outcome
+    assert o.reached and o.done and o.stopped_by == "done"
+    assert o.final_position_error_m is not None and o.final_position_error_m < 0.045
+    assert not o.visibility_lost and o.emergencies == 0
+    assert o.start == pytest.approx([0.4, -2.4, 0.15])
+    assert r.frames > 100 and r.commands > 100 and r.can_frames > 100
+    assert r.rejected == {}  # nothing arrived stale or out of order on the simulated clock
+
+
+def test_a_run_is_a_deterministic_function_of_its_seed() -> None:
+    a = run_twin(CFG, (-0.083, -1.93, 0.308), seed=7, record_path=True)
+    b = run_twin(CFG, (-0.083, -1.93, 0.308), seed=7, record_path=True)
+    c = run_twin(CFG, (-0.083, -1.93, 0.308), seed=8, record_path=True)
+    assert asdict(a.outcome) == asdict(b.outcome) and a.path == b.path
+    assert a.path != c.path  # the disturbances do depend on the seed
+
+
+def test_from_outside_q_searches_then_reaches_the_goal() -> None:
+    o = run_twin(CFG, (-1.0, -3.0, 0.3), seed=2).outcome
+    assert o.reached and o.tried[0] == "BEACONS_RIGHT" and o.search_s > 0 and not o.visibility_lost
+    far = run_twin(CFG, (0.0, -4.3, 0.1), seed=2).outcome
+    assert far.reached and far.tried[0] == "TOO_FAR"
+
+
+def test_nothing_in_view_ends_with_the_precise_failure() -> None:
+    """Facing away from the landmark with a search bound below a full turn: FAILED, naming what was not seen."""
+    cfg = load_config(None, ["supervisor.search_max_turn_rad=1.0"])
+    o = run_twin(cfg, (0.0, -2.0, math.pi), seed=0, duration_s=30).outcome
+    assert o.stopped_by == "failed" and not o.reached
+    assert o.never_seen == [1, 2, 3] and o.tried == ["NOTHING_SEEN"] and "no beacon seen" in (o.failure or "")
+
+
+def test_without_disturbances_and_latency_jitter_the_twin_still_closes_the_loop() -> None:
+    o = run_twin(CFG, (0.2, -2.8, 0.1), seed=0, disturbances=Disturbances.none(),
+                 latencies=Latencies(jitter_s=0.0)).outcome  # fmt: skip
+    assert o.reached
+
+
+def test_pixel_level_runs_the_renderer_and_the_vision_pipeline() -> None:
+    twin = Twin(CFG, (-0.083, -1.93, 0.308), level="pixels", seed=1)
+    assert twin.pipeline is not None and twin.renderer is not None
+    o = twin.run(30.0).outcome
+    assert o.reached and o.tried and o.tried[0] == "BEACONS_RIGHT"
+
+
+def test_bearings_camera_statuses() -> None:
+    cam = BearingsCamera(CFG)
+    rng = np.random.default_rng(0)
+    ok = cam.observe((0.0, -1.6, 0.0), 0.0, 0.0, 0.0, rng)
+    assert ok.status is Status.OK and ok.zeta is not None
+    partial = cam.observe((-1.0, -3.0, 0.3), 0.0, 0.0, 0.0, rng)
+    assert partial.status is Status.MISSING_BEACON and not math.isnan(partial.seen_zeta[0])
+    assert math.isnan(partial.seen_zeta[1]) and math.isnan(partial.seen_zeta[2])
+    merged = cam.observe((3.9, -0.35, 1.481), 0.0, 0.0, 0.0, rng)  # facing the landmark nearly along its line
+    assert merged.status is Status.MERGED
+    noisy = cam.observe((0.0, -1.6, 0.0), 0.0, 0.0, math.radians(0.05), np.random.default_rng(1))
+    assert noisy.zeta is not None and 0 < np.abs(noisy.zeta - ok.zeta).max() < math.radians(0.3)
+
+
+def test_bad_arguments_are_refused_naming_them() -> None:
+    with pytest.raises(ValueError, match="level"):
+        Twin(CFG, (0.0, -2.0, 0.0), level="photons")
+    with pytest.raises(ValueError, match="frame_drop_prob"):
+        Disturbances(frame_drop_prob=1.5)
+    with pytest.raises(ValueError, match="starts"):
+        StackSpec(runs=1, seed=0, starts="no-such-region")
+    with pytest.raises(ValueError, match="runs"):
+        StackSpec(runs=0, seed=0)
+
+
+def test_uniform_q_starts_are_inside_q_and_reproducible() -> None:
+    spec = StackSpec(runs=20, seed=4)
+    a, b = plan_starts(spec, CFG), plan_starts(spec, CFG)
+    assert a == b and len(a) == 20
+    from runtime.processes.supervisor import plan_goal
+
+    nav = plan_goal(CFG, pose=tuple(CFG.supervisor.goal)).nav
+    assert nav.inside(np.asarray(a)).all()
+
+
+def test_stack_campaign_is_identical_whatever_the_jobs(tmp_path: Path) -> None:
+    starts = tmp_path / "starts.txt"
+    starts.write_text("# x y theta\n-0.083 -1.93 0.308\n0.3, -2.0, 0.1\n")
+    spec = StackSpec(runs=2, seed=5, starts=str(starts), duration_s=60.0)
+    one = run_stack(spec, jobs=1)
+    two = run_stack(spec, jobs=2)
+    strip = [{k: v for k, v in r.items() if k != "wall_s"} for r in one]
+    assert strip == [{k: v for k, v in r.items() if k != "wall_s"} for r in two]
+    files = write(one, spec, tmp_path / "out", "test")
+    summary = json.loads(files[1].read_text())
+    assert summary == json.loads(json.dumps({**summarise(one, spec), "command": "test",
+                                             "machine": summary["machine"]}))  # fmt: skip
+    assert summary["runs"] == 2 and sum(summary["counts"].values()) == 2
+    lines = files[0].read_text().splitlines()
+    assert [json.loads(x)["start"] for x in lines] == [[-0.083, -1.93, 0.308], [0.3, -2.0, 0.1]]
