@@ -35,12 +35,23 @@ from enum import StrEnum
 
 import numpy as np
 
+from control import fine_approach as fa
 from control.camera_map import camera_map
 from control.errors import ControlError
 from control.fields import escape_input, xi_parts
 from control.hybrid import ExperimentalParams, discrete_speed_scaling, regulated_f2_inputs
 from control.navigation import NavigationFunction
-from control.search import ROTATIONS, WALKS, Diagnosis, Situation, ViewGeometry, diagnose, seen_bearings, walk_turn
+from control.search import (
+    ROTATIONS,
+    WALKS,
+    Diagnosis,
+    Situation,
+    ViewGeometry,
+    diagnose,
+    heading_window,
+    seen_bearings,
+    walk_turn,
+)
 from control.sigma import Sigma
 
 
@@ -49,6 +60,7 @@ class State(StrEnum):
     F2 = "F2"
     F1 = "F1"
     SETTLE = "SETTLE"
+    FINE = "FINE"
     DONE = "DONE"
     HOLD = "HOLD"
     EMERGENCY_STOP = "EMERGENCY_STOP"
@@ -110,6 +122,9 @@ class SupervisorParams:
     recover_timeout_s: float = 60.0
     out_of_order_timeout_s: float = 2.0
     allow_reverse: bool = True
+    # The fine approach (control.fine_approach): within fine.radius_m of the goal, stand (SETTLE), then walk a
+    # manoeuvre planned from the averaged pose; radius 0 keeps the paper's ending (f₁ down to the tolerance).
+    fine: fa.FineParams = field(default_factory=lambda: fa.FineParams(radius_m=0.0))
     escape_input: tuple[float, float] = (0.0, 0.2)  # u₃ = (α₁ m/s, α₂ rad/s) of eq. 39, used where f̄₂ vanishes (on W^c)
     experimental: ExperimentalParams = field(default_factory=ExperimentalParams)
 
@@ -150,6 +165,8 @@ class SupervisorParams:
             raise ControlError(f"search_margin_rad must be finite and ≥ 0, got {self.search_margin_rad}")
         if not self.edge_turn_radps > 0:
             raise ControlError(f"edge_turn_radps must be > 0, got {self.edge_turn_radps}")
+        if self.fine.enabled and self.settle_dwell_s <= 0:
+            raise ControlError("the fine approach (fine.radius_m > 0) needs settle_dwell_s > 0: it plans from SETTLE")
         if not 0 < self.edge_guard_factor < 1:
             raise ControlError(f"edge_guard_factor must lie in (0, 1), got {self.edge_guard_factor}")
 
@@ -244,6 +261,8 @@ class _Memory:
     turn_sign: float = 1.0
     phi_target: float | None = None
     settle_q: tuple[tuple[float, float, float], ...] = ()  # poses measured in SETTLE so far
+    fine_plan: fa.Plan | None = None
+    fine_attempts: int = 0
 
 
 def mean_pose(poses: tuple[tuple[float, float, float], ...]) -> tuple[float, float, float]:
@@ -379,6 +398,37 @@ class Supervisor:
             np.hypot(q[0] - goal[0], q[1] - goal[1]) <= scale * p.goal_position_tol_m
             and abs(np.angle(np.exp(1j * (q[2] - goal[2])))) <= scale * p.goal_heading_tol_rad
         )
+
+    def _within(self, q: np.ndarray, radius_m: float, heading_rad: float) -> bool:
+        goal = self.nav.goal  # type: ignore[union-attr]
+        return bool(
+            np.hypot(q[0] - goal[0], q[1] - goal[1]) <= radius_m
+            and abs(np.angle(np.exp(1j * (q[2] - goal[2])))) <= heading_rad
+        )
+
+    def _fine_verdict(self, mean: np.ndarray, t: float) -> Decision | None:
+        """After standing: DONE inside the fine tolerances; else a new fine plan (bounded); else the goal
+        tolerances decide; None → resume the approach on f₁."""
+        p, m = self.params, self._m
+        fine = p.fine
+        if self._within(mean, fine.position_tol_m, fine.heading_tol_rad):
+            self._go(State.DONE, t, fine_attempts=0)
+            return self._stop(State.DONE, "settled inside the fine approach's tolerances")
+        if m.fine_attempts < fine.attempts and self._within(mean, 2.5 * fine.radius_m, 2 * fine.max_heading_rad):
+            goal = tuple(float(v) for v in self.nav.goal)  # type: ignore[union-attr]
+            view = self.view_geometry()
+            window: tuple[float, float] = (-np.inf, np.inf)
+            if view is not None:
+                z = camera_map(np.asarray(goal), view.landmark)
+                window = heading_window((float(z[0]), float(z[1]), float(z[2])), view)
+            plan = fa.plan((float(mean[0]), float(mean[1]), float(mean[2])), goal, fine, window)  # type: ignore[arg-type]
+            self._go(State.FINE, t, fine_plan=plan, fine_attempts=m.fine_attempts + 1)
+            return self._stop(State.FINE, f"fine approach {m.fine_attempts + 1}: planned from the mean pose")
+        if self._near_goal(mean):
+            self._go(State.DONE, t, fine_attempts=0)
+            return self._stop(State.DONE, "settled inside the goal neighbourhood (fine approach exhausted)")
+        self._m = replace(self._m, fine_attempts=0)
+        return None
 
     def _go(self, state: State, t_s: float, **kw: object) -> None:
         self._m = replace(self._m, state=state, entered_s=t_s, **kw)  # type: ignore[arg-type]
@@ -545,13 +595,26 @@ class Supervisor:
             samples = (*m.settle_q, (float(q[0, 0]), float(q[0, 1]), float(q[0, 2])))
             mean = np.asarray(mean_pose(samples))
             phi_now = float(phi_a[0])
+            fine = p.fine
             if t - m.entered_s >= p.settle_dwell_s:
-                if self._near_goal(mean):
+                if fine.enabled:
+                    verdict = self._fine_verdict(mean, t)
+                    if verdict is not None:
+                        return verdict
+                elif self._near_goal(mean):
                     self._go(State.DONE, t)
                     return self._stop(State.DONE, "settled inside the goal neighbourhood", phi=phi_now)
-                self._go(State.F1, t)  # stood still outside the tolerances: resume the approach
+                if self._m.state == State.SETTLE:
+                    self._go(State.F1, t)  # stood still outside the tolerances: resume the approach
                 m = self._m
-            elif len(samples) >= p.settle_min_samples and not self._near_goal(mean, p.settle_exit_scale):
+            elif fine.enabled and len(samples) >= p.settle_min_samples and not self._within(
+                mean, 2.5 * fine.radius_m, 2 * fine.max_heading_rad
+            ):
+                self._go(State.F1, t)  # clearly coasted out of the fine approach's reach: resume
+                m = self._m
+            elif not fine.enabled and len(samples) >= p.settle_min_samples and not self._near_goal(
+                mean, p.settle_exit_scale
+            ):
                 self._go(State.F1, t)  # clearly coasted out: resume the approach at once
                 m = self._m
             else:
@@ -566,6 +629,20 @@ class Supervisor:
             if inside_p[0]:
                 q, phi_a, grad = q_pred, phi_p, grad_p
 
+        if m.state == State.FINE and m.fine_plan is not None:
+            qf = (float(q[0, 0]), float(q[0, 1]), float(q[0, 2]))
+            if not self._within(np.asarray(qf), 3 * p.fine.radius_m, 2 * p.fine.max_heading_rad):
+                self._go(State.F1, t, fine_plan=None)  # carried away (slip, a bad estimate): the approach again
+                m = self._m
+            else:
+                plan, forward, turn = fa.command(m.fine_plan, qf, p.fine, p.experimental.speeds_mps[0])
+                if plan.phase == fa.Phase.DONE:
+                    self._go(State.SETTLE, t, settle_q=(), fine_plan=None)
+                    return self._stop(State.SETTLE, "fine approach done: standing to judge", phi=float(phi_a[0]))
+                self._m = replace(m, fine_plan=plan)
+                return Decision(State.FINE, False, forward, turn, f"fine approach: {plan.phase.value}",
+                                phi=float(phi_a[0]))  # fmt: skip
+
         phi = float(phi_a[0])
         g = grad
         th = q[:, 2]
@@ -573,6 +650,9 @@ class Supervisor:
         sig = float(self.sigma(q, g)[0])
         tele = {"phi": phi, "xi": xi, "sigma": sig}
 
+        if p.fine.enabled and m.state in MOVING and self._within(q[0], p.fine.radius_m, p.fine.max_heading_rad):
+            self._go(State.SETTLE, t, settle_q=())
+            return self._stop(State.SETTLE, "within reach of the fine approach: standing to average", **tele)
         if phi < p.epsilon or self._near_goal(q[0]):
             if p.settle_dwell_s > 0:
                 self._go(State.SETTLE, t, settle_q=())
@@ -594,7 +674,7 @@ class Supervisor:
                 m = self._m
         elif m.state == State.F1 and xi <= p.gamma and t - m.entered_s >= p.min_dwell_f1_s:
             self._go(State.F2, t, sigma_sign=0.0, flips=0)
-            return self.step(obs)
+            return self._step(obs)
 
         margin = fov_margin_rad(self.nav, q)
         near_edge = margin is not None and margin < p.edge_slow_rad

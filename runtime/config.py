@@ -316,6 +316,11 @@ class SupervisorSection(_Section, frozen=True):
     recover_turn_radps: Positive
     recover_max_distance_m: Positive
     recover_timeout_s: Seconds
+    fine_radius_m: Annotated[float, Meta(ge=0, le=0.5)]
+    fine_position_tol_m: Annotated[float, Meta(gt=0, le=0.1)]
+    fine_heading_tol_rad: Annotated[float, Meta(gt=0, le=0.2)]
+    fine_max_tilt_rad: Annotated[float, Meta(gt=0, le=0.5)]
+    fine_attempts: Annotated[int, Meta(ge=1, le=20)]
 
     def __post_init__(self) -> None:
         if not self.gamma < self.delta:

@@ -81,10 +81,10 @@ def classify(outcome: dict[str, Any]) -> str:
     return "not_reached"
 
 
-def _one(args: tuple[StackSpec, int, tuple[float, float, float], int]) -> dict[str, Any]:
-    spec, index, start, seed = args
+def _one(args: tuple[StackSpec, RobotConfig, int, tuple[float, float, float], int]) -> dict[str, Any]:
+    spec, cfg, index, start, seed = args
     t0 = time.perf_counter()
-    run = run_twin(spec.config(), start, level=spec.level, seed=seed, duration_s=spec.duration_s,
+    run = run_twin(cfg, start, level=spec.level, seed=seed, duration_s=spec.duration_s,
                    disturbances=spec.disturbances)  # fmt: skip
     o = asdict(run.outcome)
     return {
@@ -111,7 +111,7 @@ def run_stack(spec: StackSpec, jobs: int = 1, progress: Callable[[int, int], Non
     cfg = spec.config()
     starts = plan_starts(spec, cfg)
     seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(spec.seed).spawn(len(starts))]
-    tasks = [(spec, i, s, seeds[i]) for i, s in enumerate(starts)]
+    tasks = [(spec, cfg, i, s, seeds[i]) for i, s in enumerate(starts)]  # the configuration read once
     rows: list[dict[str, Any]] = []
     if jobs <= 1:
         results: Iterable[dict[str, Any]] = map(_one, tasks)

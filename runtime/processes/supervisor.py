@@ -29,6 +29,7 @@ import numpy as np
 
 from control.camera_map import Landmark
 from control.errors import ControlError
+from control.fine_approach import FineParams
 from control.hybrid import ExperimentalParams
 from control.navigation import ThreeBeaconNavigation
 from control.sigma import DivergenceSigma, ManifoldSigma, Sigma, XiAscentSigma, destabilising_sign
@@ -117,6 +118,14 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
         recover_max_distance_m=s.recover_max_distance_m,
         recover_timeout_s=s.recover_timeout_s,
         allow_reverse=cfg.gait.allow_reverse,
+        fine=FineParams(
+            radius_m=s.fine_radius_m,
+            position_tol_m=s.fine_position_tol_m,
+            heading_tol_rad=s.fine_heading_tol_rad,
+            max_tilt_rad=s.fine_max_tilt_rad,
+            max_turn_radps=min(s.edge_turn_radps, cfg.gait.max_turn_radps),
+            attempts=s.fine_attempts,
+        ),
         experimental=experimental,
     )
 

@@ -1,0 +1,153 @@
+"""The end of a run, designed for accuracy: a short manoeuvre planned from the averaged pose near the goal.
+
+Near the goal the paper's f₁ (eq. 40) regulates a unicycle only asymptotically (Brockett's condition: no
+smooth time-invariant feedback stabilises it), and with RHex's discrete gait speeds (the slowest is 0.1 m/s)
+and a saturated turn rate it hunts: the robot stops wherever it first crosses the tolerance, or circles a
+few centimetres away. The fine approach replaces that last stretch by a plan made once, from the mean of
+the poses measured while standing (SETTLE), executed with the pose estimate as feedback:
+
+1. ``TILT`` — rotate in place to the goal heading tilted by ±α, chosen so that walking along it removes the
+   lateral offset; α is at most ``max_tilt_rad`` and inside the headings that keep the beacons in Q;
+2. ``SHIFT`` — walk at the slowest gait, forwards or backwards (whichever also reduces the longitudinal
+   offset), holding that heading, until the lateral offset (goal frame) changes sign;
+3. ``ALIGN`` — rotate in place to the goal heading;
+4. ``ADVANCE`` — walk straight forwards or backwards until the longitudinal offset changes sign;
+5. then stand (SETTLE) and judge the mean pose again; the supervisor replans a bounded number of times.
+
+Goal frame: the goal's heading θ* faces f = (−sin θ*, cos θ*) (the robot moves along body +y, eq. 11); its
+lateral axis is l = (cos θ*, sin θ*). e_lon = (p − p*)·f, e_lat = (p − p*)·l. Walking with speed v at heading
+θ* + α moves the robot by v·(−sin α) along l and v·cos α along f.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+
+class Phase(StrEnum):
+    TILT = "TILT"
+    SHIFT = "SHIFT"
+    ALIGN = "ALIGN"
+    ADVANCE = "ADVANCE"
+    DONE = "DONE"
+
+
+@dataclass(frozen=True)
+class FineParams:
+    """``radius_m``: start the fine approach within this distance of the goal (0: off, the paper's ending);
+    ``max_heading_rad``: … and this heading error. ``position_tol_m``/``heading_tol_rad``: the aim (the
+    manoeuvre is skipped for an offset smaller than half of it). ``max_tilt_rad``: largest tilt for the
+    lateral shift. ``turn_gain``: yaw rate per radian of heading error, clipped to ``max_turn_radps``;
+    ``align_tol_rad``: a rotation phase ends within this. ``attempts``: plans before giving up."""
+
+    radius_m: float = 0.08
+    max_heading_rad: float = 0.3
+    position_tol_m: float = 0.01
+    heading_tol_rad: float = 0.02
+    max_tilt_rad: float = 0.2
+    turn_gain: float = 2.0
+    max_turn_radps: float = 0.3
+    align_tol_rad: float = 0.005
+    attempts: int = 4
+
+    def __post_init__(self) -> None:
+        for name in ("max_heading_rad", "position_tol_m", "heading_tol_rad", "max_tilt_rad", "turn_gain",
+                     "max_turn_radps", "align_tol_rad"):  # fmt: skip
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"FineParams.{name} must be finite and > 0, got {v}")
+        if not (math.isfinite(self.radius_m) and self.radius_m >= 0) or self.attempts < 1:
+            raise ValueError(f"FineParams: need radius_m ≥ 0 and attempts ≥ 1, got {self.radius_m}, {self.attempts}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.radius_m > 0
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A fine-approach manoeuvre: the tilted heading of the shift and its direction (+1 forwards, −1 back)."""
+
+    goal: tuple[float, float, float]
+    shift_heading_rad: float
+    shift_direction: float
+    lateral_sign: float  # sign of e_lat when planned (the shift ends when it flips)
+    longitudinal_sign: float  # sign of e_lon before ADVANCE (its end when it flips)
+    phase: Phase
+
+
+def wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+def goal_frame_errors(q: tuple[float, float, float], goal: tuple[float, float, float]) -> tuple[float, float, float]:
+    """(e_lon, e_lat, heading error) of pose ``q`` in the goal's frame (m, m, rad)."""
+    dx, dy = q[0] - goal[0], q[1] - goal[1]
+    c, s = math.cos(goal[2]), math.sin(goal[2])
+    return (-s * dx + c * dy, c * dx + s * dy, wrap(q[2] - goal[2]))
+
+
+def plan(
+    q: tuple[float, float, float], goal: tuple[float, float, float], params: FineParams,
+    tilt_window: tuple[float, float] = (-math.inf, math.inf),
+) -> Plan:
+    """The manoeuvre from the averaged pose ``q``. ``tilt_window``: the rotations from θ* (rad, left positive)
+    that keep the beacons in Q at the goal (empty → no tilt possible: align and advance only)."""
+    e_lon, e_lat, _ = goal_frame_errors(q, goal)
+    lon_sign = 1.0 if e_lon >= 0 else -1.0
+    if abs(e_lat) <= 0.5 * params.position_tol_m or tilt_window[0] > tilt_window[1]:
+        return Plan(goal, goal[2], 0.0, 0.0, lon_sign, Phase.ALIGN)
+    direction = -lon_sign if abs(e_lon) > 0.5 * params.position_tol_m else 1.0
+    # lateral velocity along l is −direction·v·sin α: it must have the sign of −e_lat
+    tilt_sign = (1.0 if e_lat > 0 else -1.0) * direction
+    lo, hi = tilt_window
+    alpha = params.max_tilt_rad
+    alpha = min(alpha, hi) if tilt_sign > 0 else min(alpha, -lo)
+    if alpha <= 0.02:  # the view does not allow a useful tilt that way: walk the other way round
+        direction, tilt_sign = -direction, -tilt_sign
+        alpha = min(params.max_tilt_rad, hi) if tilt_sign > 0 else min(params.max_tilt_rad, -lo)
+        if alpha <= 0.02:
+            return Plan(goal, goal[2], 0.0, 0.0, lon_sign, Phase.ALIGN)
+    return Plan(goal, wrap(goal[2] + tilt_sign * alpha), direction, 1.0 if e_lat > 0 else -1.0, lon_sign, Phase.TILT)
+
+
+def command(p: Plan, q: tuple[float, float, float], params: FineParams, speed_mps: float) -> tuple[Plan, float, float]:
+    """Advance the plan with the current pose estimate ``q``; returns (plan, forward m/s, turn rad/s)."""
+    e_lon, e_lat, _ = goal_frame_errors(q, p.goal)
+
+    def turn_to(heading: float) -> float:
+        err = wrap(heading - q[2])
+        return max(-params.max_turn_radps, min(params.max_turn_radps, params.turn_gain * err))
+
+    phase = p.phase
+    if phase == Phase.TILT:
+        if abs(wrap(p.shift_heading_rad - q[2])) <= params.align_tol_rad:
+            phase = Phase.SHIFT
+        else:
+            return p, 0.0, turn_to(p.shift_heading_rad)
+    if phase == Phase.SHIFT:
+        if e_lat * p.lateral_sign <= 0:
+            phase = Phase.ALIGN
+        else:
+            return Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, p.longitudinal_sign,
+                        Phase.SHIFT), p.shift_direction * speed_mps, turn_to(p.shift_heading_rad)  # fmt: skip
+    if phase == Phase.ALIGN:
+        if abs(wrap(p.goal[2] - q[2])) <= params.align_tol_rad:
+            lon_sign = 1.0 if e_lon >= 0 else -1.0
+            if abs(e_lon) <= 0.5 * params.position_tol_m:
+                return Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, lon_sign,
+                            Phase.DONE), 0.0, 0.0  # fmt: skip
+            p = Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, lon_sign, Phase.ADVANCE)
+            phase = Phase.ADVANCE
+        else:
+            return Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, p.longitudinal_sign,
+                        Phase.ALIGN), 0.0, turn_to(p.goal[2])  # fmt: skip
+    if phase == Phase.ADVANCE:
+        if e_lon * p.longitudinal_sign <= 0:
+            return Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, p.longitudinal_sign,
+                        Phase.DONE), 0.0, 0.0  # fmt: skip
+        return p, -p.longitudinal_sign * speed_mps, turn_to(p.goal[2])
+    return Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, p.longitudinal_sign,
+                Phase.DONE), 0.0, 0.0  # fmt: skip

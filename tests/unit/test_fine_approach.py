@@ -1,0 +1,107 @@
+"""The fine approach (control/fine_approach.py) alone and inside the state machine."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from control import fine_approach as fa
+from control.camera_map import LINEAR_LANDMARK
+from control.navigation import ThreeBeaconNavigation
+from control.sigma import ManifoldSigma, destabilising_sign
+from control.stable_manifold import stable_manifold_for_navigation
+from control.supervisor import Observation, State, Supervisor, SupervisorParams
+
+GOAL = (0.0, -1.6, 0.0)
+P = fa.FineParams()
+DT = 1 / 30
+
+
+def move(q: tuple[float, float, float], v: float, w: float, dt: float = DT) -> tuple[float, float, float]:
+    return (q[0] - math.sin(q[2]) * v * dt, q[1] + math.cos(q[2]) * v * dt, q[2] + w * dt)
+
+
+def execute(plan: fa.Plan, q: tuple[float, float, float], steps: int = 3000) -> tuple[float, float, float]:
+    for _ in range(steps):
+        plan, v, w = fa.command(plan, q, P, 0.1)
+        if plan.phase == fa.Phase.DONE:
+            return q
+        q = move(q, v, w)
+    raise AssertionError(f"plan did not finish: {plan}")
+
+
+def test_goal_frame_errors() -> None:
+    assert fa.goal_frame_errors((0.05, -1.58, 0.1), GOAL) == pytest.approx((0.02, 0.05, 0.1))
+    # a goal facing −x (θ* = π/2): its lateral axis is +y, its forward axis −x
+    assert fa.goal_frame_errors((0.0, 1.0, math.pi / 2), (0.0, 0.0, math.pi / 2)) == pytest.approx((0.0, 1.0, 0.0))
+    assert fa.goal_frame_errors((-2.0, 0.0, 2.0), (0.0, 0.0, math.pi / 2)) == pytest.approx((2.0, 0.0, 2.0 - math.pi / 2))
+
+
+@pytest.mark.parametrize("q0", [(0.05, -1.6, 0.0), (-0.06, -1.55, 0.1), (0.03, -1.67, -0.2), (-0.02, -1.62, 0.05),
+                                (0.0, -1.65, 0.0), (0.004, -1.6, 0.15)])  # fmt: skip
+def test_the_manoeuvre_ends_at_the_goal_without_noise(q0: tuple[float, float, float]) -> None:
+    plan = fa.plan(q0, GOAL, P)
+    q = execute(plan, q0)
+    e_lon, e_lat, dth = fa.goal_frame_errors(q, GOAL)
+    assert math.hypot(e_lon, e_lat) < 0.005 and abs(dth) < 0.01, (q0, q)
+
+
+def test_the_tilt_respects_the_window_of_visible_headings() -> None:
+    plan = fa.plan((0.05, -1.6, 0.0), GOAL, P, tilt_window=(-0.3, 0.06))
+    assert abs(plan.shift_heading_rad - GOAL[2]) <= 0.06 + 1e-12
+    q = execute(plan, (0.05, -1.6, 0.0), steps=6000)
+    assert math.hypot(q[0] - GOAL[0], q[1] - GOAL[1]) < 0.006
+    none = fa.plan((0.05, -1.6, 0.0), GOAL, P, tilt_window=(0.1, -0.1))  # no tilt allowed at all
+    assert none.phase == fa.Phase.ALIGN
+
+
+def test_bad_parameters() -> None:
+    with pytest.raises(ValueError, match="max_tilt_rad"):
+        fa.FineParams(max_tilt_rad=0.0)
+    with pytest.raises(ValueError, match="attempts"):
+        fa.FineParams(attempts=0)
+
+
+# ------------------------------------------------------------------------------------ in the state machine
+
+NAV = ThreeBeaconNavigation.from_goal_pose(LINEAR_LANDMARK, list(GOAL), fov_half_rad=0.5, kappa=1000.0)
+_M = stable_manifold_for_navigation(NAV, 2)
+SIGMA = ManifoldSigma(_M, destabilising_sign(NAV, _M))
+
+
+def run(start: tuple[float, float, float], params: SupervisorParams, noise_m: float, seed: int
+        ) -> tuple[tuple[float, float, float], list[State]]:
+    """30 Hz, the gait speeds of RHex (0.1/0.2/0.3 m/s), a pose estimate with Gaussian noise."""
+    rng = np.random.default_rng(seed)
+    sup = Supervisor(None, None, params)
+    sup.set_goal(NAV, SIGMA, 0.0)
+    q = start
+    states: list[State] = []
+    for k in range(30 * 120):
+        meas = (q[0] + rng.normal(0, noise_m), q[1] + rng.normal(0, noise_m), q[2] + rng.normal(0, noise_m))
+        d = sup.step(Observation(k * DT, meas, True, True, None, frame_t_s=k * DT))
+        states.append(d.state)
+        if d.state == State.DONE:
+            break
+        speeds = (0.1, 0.2, 0.3)
+        v = 0.0 if d.forward_mps == 0 else math.copysign(min(speeds, key=lambda s: abs(s - abs(d.forward_mps))),
+                                                         d.forward_mps)  # fmt: skip
+        q = move(q, v, d.turn_radps)
+    return q, states
+
+
+@pytest.mark.parametrize("start", [(0.3, -2.8, 0.1), (-0.4, -2.2, -0.2), (0.2, -1.9, 0.0)])
+def test_with_the_fine_approach_the_robot_stops_within_a_centimetre(start: tuple[float, float, float]) -> None:
+    params = SupervisorParams(settle_dwell_s=0.5, fine=fa.FineParams(), pose_filter_gain=0.3)
+    q, states = run(start, params, 0.002, 1)
+    assert states[-1] == State.DONE and State.FINE in states
+    assert math.hypot(q[0] - GOAL[0], q[1] - GOAL[1]) < 0.01
+    assert abs(q[2] - GOAL[2]) < 0.03
+
+
+def test_radius_zero_keeps_the_papers_ending() -> None:
+    params = SupervisorParams(settle_dwell_s=0.5, pose_filter_gain=0.3)
+    _, states = run((0.3, -2.8, 0.1), params, 0.002, 1)
+    assert State.FINE not in states and states[-1] == State.DONE
