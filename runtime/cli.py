@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "goal": ("goal", "set the supervisor's goal: a pose X Y THETA, or --snapshot of the bearings seen now"),
     "telemetry": ("telemetry", "log everything to Rerun: live viewer (gRPC) and/or an .rrd recording"),
     "up": ("up", "start the whole process graph (--sim: simulated robot) and print the outcome as JSON"),
+    "optimal-path": ("optimal_path", "shortest path keeping the beacons in view (lattice search), as JSON"),
+    "replay": ("replay", "re-run the supervisor's and pose's cores on a flight recording (.mcap), report divergences"),
 }
 
 

@@ -44,7 +44,7 @@ U64 = Annotated[int, Meta(ge=0, le=2**63 - 1)]
 Count = Annotated[int, Meta(ge=0, le=2**63 - 1)]
 Counters = Annotated[dict[Annotated[str, Meta(max_length=64)], Count], Meta(max_length=256)]
 Vec3 = tuple[float, float, float]
-Pose3 = tuple[float, float, float]  # (x_m, y_m, theta_rad) in the world frame of shared/conventions.md
+Pose3 = tuple[float, float, float]  # (x_m, y_m, theta_rad) in the world frame of docs/paper-corrections.md
 Pixel = tuple[float, float]  # (u_px, v_px), OpenCV image coordinates
 
 
@@ -187,6 +187,11 @@ class ControllerState(Message, frozen=True, kw_only=True):
     """The search situations acted on since the goal, in order (the first 16)."""
     failure: Text | None = None
     """Why the search gave up (mode ``failed``), else None."""
+    step_ns: U64 | None = None
+    """The supervisor's clock reading the step ran at (monotonic ns): with ``pose_seq`` and ``bearings_seq``
+    what ``rhex-servo replay`` needs to re-run the step exactly."""
+    bearings_seq: U64 | None = None
+    """``seq`` of the newest Bearings message the supervisor had taken in when it stepped."""
     phi: float | None = None
     xi: float | None = None
     sigma: float | None = None

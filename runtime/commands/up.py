@@ -17,7 +17,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sim", action="store_true", help="simulated robot (sim-robot) instead of camera + motor stack"
     )
-    parser.add_argument("--record", metavar="FILE.rrd", default=None, help="record everything to a Rerun file")
+    parser.add_argument(
+        "--record",
+        metavar="FILE.rrd|FILE.mcap",
+        default=None,
+        help="record everything: .rrd a Rerun recording, .mcap a flight recording for replay (docs/recording.md)",
+    )
     parser.add_argument("--headless", action="store_true", help="no live viewer (telemetry runs only with --record)")
     parser.add_argument(
         "--duration",

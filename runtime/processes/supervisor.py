@@ -334,6 +334,7 @@ class SupervisorCore:
         self._bearings: deque[Bearings] = deque(maxlen=64)
         self._mean_bearing: float | None = None
         self._latest_bearings: Bearings | None = None
+        self._bearings_seq: int | None = None
         self._lock = threading.Lock()
 
     # -- inputs
@@ -344,6 +345,7 @@ class SupervisorCore:
             self._bearings.append(bearings)
             if self._latest_bearings is None or bearings.frame_stamp_ns >= self._latest_bearings.frame_stamp_ns:
                 self._latest_bearings = bearings
+            self._bearings_seq = bearings.seq
             seen = [z for z in (bearings.zeta or bearings.seen_zeta) if z is not None]
             if seen:  # partial detections count: they say on which side the landmark is
                 self._mean_bearing = float(np.mean(seen))
@@ -381,6 +383,7 @@ class SupervisorCore:
             pending, self._pending = self._pending, None
             mean_bearing = self._mean_bearing
             latest_bearings = self._latest_bearings
+            bearings_seq = self._bearings_seq
         if pending is not None:
             self.plan = pending
             self.supervisor.set_goal(pending.nav, pending.sigma, now_ns / 1e9)
@@ -410,6 +413,8 @@ class SupervisorCore:
             "pose_seq": pose.seq if pose is not None else None,
             "frame_stamp_ns": frame_stamp,
             **search_fields(decision, self.supervisor.search_report()),
+            "step_ns": now_ns,
+            "bearings_seq": bearings_seq,
         }
         return Step(decision, state, command)
 

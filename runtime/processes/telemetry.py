@@ -113,7 +113,7 @@ class Trail:
 
 
 def heading_vector(theta_rad: float, length_m: float = ARROW_M) -> tuple[float, float, float]:
-    """The robot's heading (body +y) in the world, (−sin θ, cos θ, 0) × length (conventions.md)."""
+    """The robot's heading (body +y) in the world, (−sin θ, cos θ, 0) × length (docs/paper-corrections.md)."""
     return (-math.sin(theta_rad) * length_m, math.cos(theta_rad) * length_m, 0.0)
 
 
@@ -494,44 +494,115 @@ STREAMS = (
 """Everything but the frames, each in a bounded FIFO (telemetry wants every message it can afford)."""
 
 
+MCAP_FRAMES_POLICY = "every:30"
+"""Camera frames kept in an MCAP flight recording: the first, then every 30th seen (1 Hz at 30 Hz). Frames come
+from a ring(1) subscription (never a queue of images), so under load some are skipped before the policy."""
+
+
+def open_flight_recorder(cfg: RobotConfig, path: str, config_sources: list[str]) -> Any:
+    """An MCAP flight recorder (runtime.recording) with the run's provenance: the files loaded, the config."""
+    from runtime.recording import Recorder, RecordingError, provenance
+
+    target = Path(path)
+    if not target.parent.exists():
+        raise TelemetryError(f"--record {path}: directory {target.parent} does not exist")
+    files = {
+        name: p
+        for name, p in (
+            ("vision.camera_calibration", cfg.vision.camera_calibration_path),
+            ("vision.color_table", cfg.vision.color_table_path),
+        )
+        if p
+    }
+    sources = [s for s in config_sources if not s.startswith("--set ")]
+    files.update({f"config.{i}": p for i, p in enumerate(sources)})
+    try:
+        prov = provenance(files, {"graph": config_to_dict(cfg)})
+        prov["config_sources"] = list(config_sources)
+        return Recorder(target, provenance=prov, frames_policy=MCAP_FRAMES_POLICY)
+    except (OSError, ValueError, RecordingError) as e:
+        raise TelemetryError(f"--record {path}: {e}") from e
+
+
+def recorded_key(robot_id: str, stream: keys.Stream, message: Message) -> str:
+    """The key a message was published on (health: the publishing process's own key)."""
+    if "{process}" in stream.suffix:
+        return stream.key(robot_id, message.source)
+    return stream.key(robot_id)
+
+
 def main(node: Node, *, record: str | None, serve: bool, grpc_port: int, config_sources: list[str]) -> int:
+    """Log to Rerun (``.rrd`` file and/or live viewer) and/or write an MCAP flight recording (``.mcap``)."""
     cfg = node.config
     disable_rerun_analytics(node.log)
+    mcap_path = record if record and record.endswith(".mcap") else None
+    rrd_path = None if mcap_path else record
+    rec: Any = None
+    url = None
+    flight: Any = None
     try:
-        rec, url = open_recording(cfg, record, serve, grpc_port)
+        if rrd_path or serve:
+            rec, url = open_recording(cfg, rrd_path, serve, grpc_port)
+        if mcap_path:
+            flight = open_flight_recorder(cfg, mcap_path, config_sources)
+        if rec is None and flight is None:
+            raise TelemetryError("nothing to log to: give --record FILE.rrd|FILE.mcap and/or --serve")
     except TelemetryError as e:
         node.fail(str(e), 2)
         return 2
     if url is not None:
         node.log.info("live viewer", url=url, connect=f"rerun {url}")
     if record:
-        node.log.info("recording", path=str(Path(record).resolve()))
+        node.log.info("recording", path=str(Path(record).resolve()), format="mcap" if mcap_path else "rrd")
     t0_ns = time.monotonic_ns()
-    logger = TelemetryLogger(rec, cfg, t0_ns)
-    logger.log_static(config_sources)
+    logger = TelemetryLogger(rec, cfg, t0_ns) if rec is not None else None
+    if logger is not None:
+        logger.log_static(config_sources)
     frames = node.subscribe(keys.CAMERA_FRAME, max_age_s=None)  # ring(1): only the newest frame is held
-    subs = [node.subscribe(s, max_age_s=None, delivery="fifo", capacity=128) for s in STREAMS]
+    # a flight recording wants every message: deeper queues than live telemetry needs
+    capacity = 1024 if flight is not None else 128
+    subs = [(s, node.subscribe(s, max_age_s=None, delivery="fifo", capacity=capacity)) for s in STREAMS]
     alive_events: deque[tuple[str, bool]] = deque(maxlen=256)
     node.watch_alive(lambda p, a: alive_events.append((p, a)))
     node.ready(f"recording to {record}" if record else f"serving {url}")
     period_s = 1.0 / max(cfg.telemetry.entity_rate_hz * 2, 50.0)
+    frame_key = keys.CAMERA_FRAME.key(node.robot_id)
     try:
         while node.running:
             loop_start = time.monotonic()
+            now_ns = time.monotonic_ns()
             frame = frames.try_recv()
             if frame is not None:
-                logger.on_message(frame, loop_start)
-            for sub in subs:
+                if logger is not None:
+                    logger.on_message(frame, loop_start)
+                if flight is not None:
+                    flight.record(frame_key, frame, log_time_ns=now_ns)
+            for stream, sub in subs:
                 for message in sub.drain():
-                    logger.on_message(message, loop_start)
-            while alive_events:
+                    if logger is not None:
+                        logger.on_message(message, loop_start)
+                    if flight is not None:
+                        flight.record(recorded_key(node.robot_id, stream, message), message, log_time_ns=now_ns)
+            while alive_events and logger is not None:
                 logger.on_alive(*alive_events.popleft())
-            node.counters["rerun_logged"] = logger.logged
-            node.counters["rate_limited"] = logger.limit.dropped + logger.image_limit.dropped
-            node.heartbeat(healthy=True, status=f"{logger.logged} logs")
+            alive_events.clear()
+            if logger is not None:
+                node.counters["rerun_logged"] = logger.logged
+                node.counters["rate_limited"] = logger.limit.dropped + logger.image_limit.dropped
+            if flight is not None:
+                node.counters["mcap_recorded"] = sum(flight.counts.values())
+            node.heartbeat(healthy=True, status=f"{logger.logged if logger else 0} logs")
             node.wait(max(0.0, period_s - (time.monotonic() - loop_start)))
     finally:
-        rec.flush(timeout_sec=10.0)
-        rec.disconnect()  # closes the file sink (writes the footer) and the gRPC server
-    node.log.info("telemetry stopped", logged=logger.logged, rate_limited=logger.limit.dropped)
+        if rec is not None:
+            rec.flush(timeout_sec=10.0)
+            rec.disconnect()  # closes the file sink (writes the footer) and the gRPC server
+        if flight is not None:
+            flight.close()  # writes the summary and the footer
+    node.log.info(
+        "telemetry stopped",
+        logged=logger.logged if logger else 0,
+        rate_limited=logger.limit.dropped if logger else 0,
+        mcap_recorded=sum(flight.counts.values()) if flight is not None else None,
+    )
     return 0

@@ -1,0 +1,222 @@
+"""``rhex-servo replay RUN.mcap``: re-run the recorded processes' cores on the recorded inputs, compare outputs.
+
+A flight recording (``up --record RUN.mcap``, ``docs/recording.md``) holds every message the graph published,
+with the configuration the run used (its provenance). Replay feeds the *same* cores the processes run with
+those inputs, in recorded order, and compares what they produce with what was recorded, field by field:
+
+* **supervisor** — :class:`~runtime.processes.supervisor.SupervisorCore`. Each recorded ControllerState names
+  what its step had: the clock reading (``step_ns``), the pose it used (``pose_seq``) and the newest bearings
+  it had taken in (``bearings_seq``); the goal is adopted at the step whose ControllerState first shows it.
+  Outputs: the ControllerState and the GaitCommand of every step. Bit-exact on the same machine and version.
+* **pose** — :func:`~runtime.processes.pose_node.estimate` on the Bearings each PoseEstimate names, with the
+  estimate's own stamp as the clock (the process read its clock a few µs earlier: a verdict of STALE_BEARINGS
+  right at the age limit can differ, and is then reported as a divergence).
+
+Vision is not replayed: the recording keeps one frame in 30 (``MCAP_FRAMES_POLICY``). Nothing is published:
+a replay computes and compares only, so its commands cannot reach any bus.
+
+The result per process: steps compared, whether all are identical, and the first divergence (time since the
+recording started, key, field, recorded and replayed value).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+
+from runtime import keys
+from runtime.config import RobotConfig
+from runtime.messages import Bearings, ControllerState, GaitCommand, Message, PoseEstimate
+from runtime.processes import wiring
+from runtime.processes.pose_node import estimate
+from runtime.processes.supervisor import GoalRefusedError, SupervisorCore, plan_goal
+from runtime.recording import Recording, RecordingError
+
+PROCESSES = ("supervisor", "pose")
+HEADER = frozenset({"source", "seq", "stamp_ns", "epoch_ns", "version"})
+
+
+class ReplayError(RecordingError):
+    """The recording cannot be replayed (one line naming why)."""
+
+
+@dataclass(frozen=True)
+class Divergence:
+    t_s: float
+    key: str
+    field: str
+    recorded: Any
+    replayed: Any
+
+
+@dataclass
+class StreamResult:
+    process: str
+    compared: int = 0
+    divergent: int = 0
+    first: Divergence | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def identical(self) -> bool:
+        return self.divergent == 0 and self.compared > 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "process": self.process,
+            "compared": self.compared,
+            "identical": self.identical,
+            "divergent": self.divergent,
+            "first_divergence": None if self.first is None else self.first.__dict__,
+            "notes": self.notes,
+        }
+
+
+def config_of(recording: Recording) -> RobotConfig:
+    """The configuration the run used, from the provenance (``configs.graph``)."""
+    graph = (recording.provenance.get("configs") or {}).get("graph")
+    if not isinstance(graph, dict):
+        raise ReplayError(f"{recording.path}: no configuration in the provenance (configs.graph): not from `up`")
+    try:
+        return msgspec.convert(graph, RobotConfig)
+    except (msgspec.ValidationError, ValueError) as e:
+        raise ReplayError(f"{recording.path}: the recorded configuration does not load here: {e}") from None
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Exact equality (floats bit for bit: recordings keep the shortest repr that round-trips)."""
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return bool(a == b)
+
+
+def compare(recorded: Message, replayed: dict[str, Any]) -> tuple[str, Any, Any] | None:
+    """The first payload field (declaration order) where ``recorded`` and ``replayed`` differ, else None."""
+    for name in recorded.__struct_fields__:
+        if name in HEADER:
+            continue
+        a, b = getattr(recorded, name), replayed.get(name)
+        if not _same(a, b):
+            return name, a, b
+    return None
+
+
+class _Collected:
+    def __init__(self, messages: Iterable[tuple[str, Message]]) -> None:
+        self.states: list[ControllerState] = []
+        self.commands: list[GaitCommand] = []
+        self.poses: list[PoseEstimate] = []
+        self.bearings: dict[int, Bearings] = {}
+        for _key, m in messages:
+            if isinstance(m, ControllerState) and m.source == "supervisor":
+                self.states.append(m)
+            elif isinstance(m, GaitCommand) and m.source == "supervisor":
+                self.commands.append(m)
+            elif isinstance(m, PoseEstimate) and m.source == "pose":
+                self.poses.append(m)
+            elif isinstance(m, Bearings) and m.source == "vision":
+                self.bearings[m.seq] = m
+        for seq_list in (self.states, self.commands, self.poses):
+            seq_list.sort(key=lambda x: (x.epoch_ns, x.seq))
+        self.pose_by_seq = {p.seq: p for p in self.poses}
+
+
+def _gaps(seqs: list[int]) -> list[int]:
+    have = set(seqs)
+    return [s for s in range(min(seqs), max(seqs) + 1) if s not in have] if seqs else []
+
+
+def replay_supervisor(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str,
+                      window: tuple[float, float]) -> StreamResult:  # fmt: skip
+    out = StreamResult("supervisor")
+    if not c.states:
+        out.notes.append("no ControllerState from the supervisor in the recording")
+        return out
+    if len({s.epoch_ns for s in c.states}) > 1:
+        out.notes.append("the supervisor restarted during the recording: replaying its first run only")
+    epoch = c.states[0].epoch_ns
+    states = [s for s in c.states if s.epoch_ns == epoch]
+    commands = [m for m in c.commands if m.epoch_ns == epoch]
+    missing = _gaps([s.seq for s in states]) + _gaps([m.seq for m in commands])
+    if missing or (states and states[0].seq != 0):
+        out.notes.append(f"the recording lost supervisor messages (seq {missing[:5]}…): compared what is there")
+    by_seq = {m.seq: m for m in commands}
+    core = SupervisorCore(cfg)
+    goal: tuple[float, float, float] | None = None
+    fed = -1
+    state_key, cmd_key = keys.CONTROL_STATE.key(robot_id), keys.GAIT_COMMAND.key(robot_id)
+    for st in states:
+        if st.step_ns is None:
+            out.notes.append("ControllerState without step_ns: recorded by an older version, cannot replay")
+            return out
+        if st.goal is not None and st.goal != goal:
+            goal = st.goal
+            try:
+                core.set_plan(plan_goal(cfg, pose=goal))
+            except GoalRefusedError as e:
+                out.notes.append(f"the recorded goal {goal} does not plan here: {e}")
+                return out
+        if st.bearings_seq is not None:
+            for seq in range(fed + 1, st.bearings_seq + 1):
+                b = c.bearings.get(seq)
+                if b is not None:
+                    core.add_bearings(b)
+            fed = max(fed, st.bearings_seq)
+        pose = c.pose_by_seq.get(st.pose_seq) if st.pose_seq is not None else None
+        step = core.step(pose, st.step_ns)
+        t = (st.step_ns - t0_ns) / 1e9
+        if not window[0] <= t <= window[1]:
+            continue
+        for key, recorded, replayed in ((state_key, st, step.state), (cmd_key, by_seq.get(st.seq), step.command)):
+            if recorded is None:
+                continue
+            out.compared += 1
+            diff = compare(recorded, replayed)
+            if diff is not None:
+                out.divergent += 1
+                if out.first is None:
+                    out.first = Divergence(round(t, 6), key, diff[0], diff[1], diff[2])
+    return out
+
+
+def replay_pose(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str,
+                window: tuple[float, float]) -> StreamResult:  # fmt: skip
+    out = StreamResult("pose")
+    landmark = wiring.landmark(cfg)
+    key = keys.POSE.key(robot_id)
+    for p in c.poses:
+        t = (p.stamp_ns - t0_ns) / 1e9
+        if not window[0] <= t <= window[1]:
+            continue
+        b = c.bearings.get(p.bearings_seq)
+        if b is None or b.stamp_ns != p.bearings_stamp_ns:
+            continue  # its input is not in the recording (or belongs to another run of vision)
+        out.compared += 1
+        diff = compare(p, estimate(b, landmark, p.stamp_ns, cfg.pose.max_bearings_age_s))
+        if diff is not None:
+            out.divergent += 1
+            if out.first is None:
+                out.first = Divergence(round(t, 6), key, diff[0], diff[1], diff[2])
+    if out.compared == 0:
+        out.notes.append("no PoseEstimate whose Bearings are in the recording")
+    return out
+
+
+def replay(recording: Recording, processes: Iterable[str] = PROCESSES,
+           window: tuple[float, float] = (-math.inf, math.inf)) -> list[StreamResult]:  # fmt: skip
+    """Replay ``processes`` of a recording; ``window``: report only steps between these times (s since start)."""
+    unknown = sorted(set(processes) - set(PROCESSES))
+    if unknown:
+        raise ReplayError(f"cannot replay {unknown}: replayable processes are {list(PROCESSES)}")
+    cfg = config_of(recording)
+    t0 = int(recording.provenance.get("started_monotonic_ns") or 0)
+    collected = _Collected((m.key, m.message) for m in recording.messages())
+    results = []
+    for proc in processes:
+        fn = replay_supervisor if proc == "supervisor" else replay_pose
+        results.append(fn(collected, cfg, t0, cfg.robot.id, window))
+    return results
