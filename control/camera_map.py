@@ -1,6 +1,6 @@
 """Camera maps of §II-A and Appendices I–II: world pose ↔ beacon bearings.
 
-Conventions (``shared/conventions.md``): world pose q = (x, y, θ), the robot moves along body +y; the bearing
+Conventions (``docs/paper-corrections.md``): world pose q = (x, y, θ), the robot moves along body +y; the bearing
 ζᵢ of beacon i is the angle of the horizontal ray camera → beacon in the body frame, counter-clockwise from
 body +x, so straight ahead is π/2 and beacons 1, 2, 3 appear left to right (ζ₁ > ζ₂ > ζ₃).
 
@@ -223,7 +223,7 @@ def validity_theta(w: ArrayLike, landmark: Landmark) -> FloatArray:
 def intermediate_jacobian_det(w: ArrayLike, landmark: Landmark) -> FloatArray:
     """det D_w c_ci for the ordering (φ, ψ, r) → (ζ₁, ζ₂, ζ₃).
 
-    The paper prints ρ₁ρ₂Θ‖ϱ₁‖⁻²‖ϱ₃‖⁻²; the determinant is minus that (conventions.md, misprint 8).
+    The paper prints ρ₁ρ₂Θ‖ϱ₁‖⁻²‖ϱ₃‖⁻²; the determinant is minus that (docs/paper-corrections.md, misprint 8).
     A quality measure for pose reconstruction: it vanishes on O.
     """
     arr, single = as_poses(w, "w")
@@ -241,7 +241,7 @@ def intermediate_jacobian_det(w: ArrayLike, landmark: Landmark) -> FloatArray:
 def inverse_camera_map(
     zeta: ArrayLike, landmark: Landmark, *, on_invalid: str = "raise"
 ) -> FloatArray:
-    """Closed-form c⁻¹ (eq. 7, Appendix II, with misprints 1–2 of conventions.md corrected): ζ → (x, y, θ).
+    """Closed-form c⁻¹ (eq. 7, Appendix II, with misprints 1–2 of docs/paper-corrections.md corrected): ζ → (x, y, θ).
 
     With φ = ζ₂ − π/2 (eq. 67 corrected) and βᵢ = ζᵢ − φ, the rows of eq. 68 for beacons 1 and 3 read
     ρ₁cos(β₁ − α − ψ) + r cos β₁ = 0 and ρ₂cos(β₃ + α − ψ) + r cos β₃ = 0 (eq. 6 with its sin row restored).

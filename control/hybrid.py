@@ -1,7 +1,7 @@
 """The hybrid controller of §III-C and the experimental controller of §IV-B, as pure functions.
 
 Hybrid (continuous time): alternate f₁ (eq. 16) until ξ ≤ γ (the cone C_γ around W^c, eq. 33) and
-f̄₂ = σf₂ (eq. 34) until ξ ≥ δ or σ crosses zero (conventions.md, misprint 10), stop in Q_ε = φ⁻¹[0, ε).
+f̄₂ = σf₂ (eq. 34) until ξ ≥ δ or σ crosses zero (docs/paper-corrections.md, misprint 10), stop in Q_ε = φ⁻¹[0, ε).
 Inputs: u₁ = −B†∇φ (eq. 40), u₂ = σB†J(A)∇φ (eq. 41), escape u₃ (eq. 39) on W^c itself.
 
 Experimental (§IV-B): f̂₂ = σJ(A)∇φ + β(φ* − φ)H∇φ (eq. 61, second line — the first line has the wrong sign,
@@ -86,7 +86,7 @@ def hybrid_inputs(grad: FloatArray, theta: FloatArray, sigma: FloatArray, mode: 
 class ExperimentalParams:
     """§IV-B: target level φ*, regulation gain β, discrete forward speeds σ₀ (m/s), turn-rate limit (rad/s).
 
-    The speed scaling σ₀/‖f‖ uses the planar part of f (forward speed), conventions.md misprint 12.
+    The speed scaling σ₀/‖f‖ uses the planar part of f (forward speed), docs/paper-corrections.md misprint 12.
     """
 
     beta: float = 2.0

@@ -223,7 +223,7 @@ class SingleBeaconNavigation(NavigationFunction):
 
     φ_‖ = (2 − cos(η − η*) − cos(μ − μ*) + (d − d*)²)^k / [(1 − cos(μ − μ_m))(1 − cos(μ − μ_M))(d_M − d)(d − d_m)],
     squashed as in eq. 8. With heading along body +y the robot faces the beacon at μ = π/2, and Q is the arc
-    μ ∈ (π/2 − fov_half_rad, π/2 + fov_half_rad) (conventions.md, misprint 11) times d ∈ (d_m, d_M).
+    μ ∈ (π/2 − fov_half_rad, π/2 + fov_half_rad) (docs/paper-corrections.md, misprint 11) times d ∈ (d_m, d_M).
     """
 
     goal: FloatArray

@@ -2,7 +2,7 @@
 
 Each σ is a callable ``sigma(q, grad) -> (N,)`` on poses (N, 3) and their gradients ∇φ (N, 3); f̄₂ = σ f₂ (eq. 34).
 Only the sign of σ matters to the simulator (it integrates sign(σ)·f₂ by arc length), its zero set is where the
-f̄₂ phase ends (conventions.md, misprint 10).
+f̄₂ phase ends (docs/paper-corrections.md, misprint 10).
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ class XiAscentSigma:
 
 @dataclass(frozen=True)
 class ManifoldSigma:
-    """σ₃b = s·G (eq. 47), s = ±1 chosen so that f̄₂ destabilises W^c (conventions.md, misprint 6)."""
+    """σ₃b = s·G (eq. 47), s = ±1 chosen so that f̄₂ destabilises W^c (docs/paper-corrections.md, misprint 6)."""
 
     manifold: ManifoldFunction
     sign: float
@@ -86,7 +86,7 @@ class ManifoldGradientSigma:
 
 @dataclass(frozen=True)
 class NormExactManifold:
-    """The exact stable manifold of f₁ for φ = ‖q‖², goal 0 (conventions.md, misprint 5).
+    """The exact stable manifold of f₁ for φ = ‖q‖², goal 0 (docs/paper-corrections.md, misprint 5).
 
     G(q) = J₀(θ)·l − J₁(θ)·s with l = x cos θ + y sin θ, s = −x sin θ + y cos θ; near 0, G ≈ x + yθ/2 + ….
     """

@@ -16,7 +16,7 @@ non-zero ones (the tangent plane of W^s):
    perturbations of r with ĥ replaced by its linear part (exact, and free of the cancellation that
    differencing the full r suffers when ĥ's high-order coefficients are large). The (n + 1) × (n + 1)
    system is singular only at a resonance iλ₁ + jλ₂ = λ₃ (never for f₁, whose in-plane eigenvalues are both
-   < 0). The printed 3 × 3 system of §III-E is not used (conventions.md, misprint 4). A final check
+   < 0). The printed 3 × 3 system of §III-E is not used (docs/paper-corrections.md, misprint 4). A final check
    evaluates r with the solved γ and requires every order ≤ k to vanish to rounding.
 
 G(q) = ĝ_k(x₁, x₂) − x₃ (eq. 48) with |∇G(q*)| = 1. Sign convention: e₃ is the unit normal of the tangent

@@ -36,7 +36,7 @@ from enum import StrEnum
 import numpy as np
 
 from control import fine_approach as fa
-from control.camera_map import camera_map
+from control.camera_map import camera_map, inverse_camera_map
 from control.errors import ControlError
 from control.fields import escape_input, xi_parts
 from control.hybrid import ExperimentalParams, discrete_speed_scaling, regulated_f2_inputs
@@ -120,6 +120,13 @@ class SupervisorParams:
     recover_turn_radps: float = 0.3
     recover_max_distance_m: float = 3.0
     recover_timeout_s: float = 60.0
+    # Too far *and* too oblique to walk towards the goal with the beacons in view (the goal's direction lies more
+    # than sidestep_trigger_rad outside the headings that keep them in Q): turn to face the goal, walk at most
+    # sidestep_max_m by dead reckoning without the beacons, turn back towards the landmark (turn-walk-turn);
+    # at most sidestep_max_uses times per goal.
+    sidestep_trigger_rad: float = 0.1
+    sidestep_max_m: float = 1.5
+    sidestep_max_uses: int = 2
     out_of_order_timeout_s: float = 2.0
     allow_reverse: bool = True
     # The fine approach (control.fine_approach): within fine.radius_m of the goal, stand (SETTLE), then walk a
@@ -224,6 +231,18 @@ class Decision:
 
 
 @dataclass
+class _Sidestep:
+    """A turn-walk-turn in progress: dead-reckoned pose ``q``, the heading to walk, how far, the heading back."""
+
+    q0: tuple[float, float, float]
+    q: tuple[float, float, float]
+    heading: float
+    distance_m: float
+    back_heading: float
+    phase: str = "turn"  # turn → walk → back
+
+
+@dataclass
 class _Search:
     """Bookkeeping of the search since the goal (totals) and in the current episode (bounds)."""
 
@@ -241,6 +260,8 @@ class _Search:
     last_t_s: float | None = None
     last_cmd: tuple[float, float] = (0.0, 0.0)
     last_state: State = State.IDLE
+    sidestep: _Sidestep | None = None
+    sidestep_uses: int = 0
 
     def new_episode(self) -> None:
         self.turned_rad, self.walked_m = 0.0, 0.0
@@ -445,6 +466,8 @@ class Supervisor:
     def _search_move(self, diag: Diagnosis, obs: Observation, view: ViewGeometry) -> Decision:
         """The move for a diagnosis: rotate, sweep, walk towards or away, or stop; FAILED past a bound."""
         p, m, s, t = self.params, self._m, self._search, obs.t_s
+        if s.sidestep is not None:
+            return self._sidestep_move(t)
         sit = diag.situation
         s.note(sit)
         if sit != Situation.OUT_OF_ORDER:
@@ -494,13 +517,75 @@ class Supervisor:
             )
         goal = self.nav.goal if self.nav is not None else None  # type: ignore[union-attr]
         target = None if goal is None else (float(goal[0]), float(goal[1]))
-        pose = obs.q if obs.visible else None
+        pose = obs.q if obs.visible else self._rough_pose(obs, view)
+        if not backwards and pose is not None and target is not None and s.sidestep_uses < p.sidestep_max_uses:
+            x, y, th = (float(v) for v in pose)
+            need = float(np.angle(np.exp(1j * (np.arctan2(target[1] - y, target[0] - x) - th - np.pi / 2))))
+            lo, hi = heading_window(self._seen(obs), view)
+            if need < lo - p.sidestep_trigger_rad or need > hi + p.sidestep_trigger_rad:
+                dist = float(np.hypot(target[0] - x, target[1] - y))
+                walk = min(p.sidestep_max_m, max(0.3, 0.6 * dist))
+                heading = th + need
+                ex, ey = x - np.sin(heading) * walk, y + np.cos(heading) * walk
+                centre = view.landmark.beacons.mean(axis=0)
+                back = float(np.arctan2(centre[1] - ey, centre[0] - ex) - np.pi / 2)
+                s.sidestep = _Sidestep((x, y, th), (x, y, th), heading, walk, back)
+                s.sidestep_uses += 1
+                s.note(Situation.TOO_FAR)
+                if m.state != State.RECOVER:
+                    self._go(State.RECOVER, t)
+                return self._sidestep_move(t)
         turn = walk_turn(self._seen(obs), view, pose, target, backwards)
         turn = float(np.clip(turn, -p.recover_turn_radps, p.recover_turn_radps))
         forward = -p.recover_speed_mps if backwards else p.recover_speed_mps
         if m.state != State.RECOVER:
             self._go(State.RECOVER, t)
         return Decision(State.RECOVER, False, forward, turn, f"{sit.value}: {diag.detail}", situation=sit)
+
+    def _rough_pose(self, obs: Observation, view: ViewGeometry) -> tuple[float, float, float] | None:
+        """A pose from the per-beacon bearings when vision gave no pose (e.g. MERGED: seen so obliquely that the
+        blobs touch): the inverse camera map (eqs. 3–7) of the three seen bearings, for planning a recovery
+        only, never for control. None unless all three are seen in order and the map inverts."""
+        z = self._seen(obs)
+        if any(v is None for v in z) or not z[0] > z[1] > z[2]:  # type: ignore[operator]
+            return None
+        try:
+            q = inverse_camera_map(np.asarray(z, dtype=float), view.landmark)
+        except ControlError:
+            return None
+        return (float(q[0]), float(q[1]), float(q[2])) if np.isfinite(q).all() else None
+
+    def _sidestep_move(self, t: float) -> Decision:
+        """The turn-walk-turn (see ``sidestep_*``): on dead reckoning alone, bounded by ``sidestep_max_m``."""
+        p, s = self.params, self._search
+        b = s.sidestep
+        assert b is not None
+        if self._m.state != State.RECOVER:
+            self._go(State.RECOVER, t)
+
+        def turn_to(heading: float) -> tuple[float, float]:
+            err = float(np.angle(np.exp(1j * (heading - b.q[2]))))
+            return err, float(np.clip(2.0 * err, -p.recover_turn_radps, p.recover_turn_radps))
+
+        if b.phase == "turn":
+            err, w = turn_to(b.heading)
+            if abs(err) > 0.03:
+                return Decision(State.RECOVER, False, 0.0, w, "SIDESTEP: turning to face the goal",
+                                situation=Situation.TOO_FAR)  # fmt: skip
+            b.phase = "walk"
+        if b.phase == "walk":
+            if float(np.hypot(b.q[0] - b.q0[0], b.q[1] - b.q0[1])) < b.distance_m:
+                _, w = turn_to(b.heading)
+                return Decision(State.RECOVER, False, p.recover_speed_mps, w,
+                                f"SIDESTEP: walking {b.distance_m:.2f} m towards the goal by dead reckoning",
+                                situation=Situation.TOO_FAR)  # fmt: skip
+            b.phase = "back"
+        err, w = turn_to(b.back_heading)
+        if abs(err) > 0.05:
+            return Decision(State.RECOVER, False, 0.0, w, "SIDESTEP: turning back towards the landmark",
+                            situation=Situation.TOO_FAR)  # fmt: skip
+        s.sidestep = None  # done: the search goes on from what the camera sees now
+        return Decision(State.RECOVER, True, 0.0, 0.0, "SIDESTEP: done", situation=Situation.TOO_FAR)
 
     def step(self, obs: Observation) -> Decision:
         """One decision for one observation (see the module docstring)."""
@@ -513,6 +598,8 @@ class Supervisor:
             s.turned_total_rad += abs(s.last_cmd[1]) * dt
             s.walked_m += abs(s.last_cmd[0]) * dt
             s.walked_total_m += abs(s.last_cmd[0]) * dt
+            if s.sidestep is not None:  # dead reckoning (eq. 11) over the last command
+                s.sidestep.q = predict_pose(s.sidestep.q, [(0.0, *s.last_cmd)], 0.0, dt)
         if obs.fresh:
             for i, z in enumerate(self._seen(obs)):
                 if z is not None:

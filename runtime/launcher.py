@@ -6,7 +6,7 @@ vision, pose, supervisor, driver, telemetry (with ``--record`` or a live viewer)
 
 1. builds the run's configuration — embedded defaults ← ``--config`` ← the run's own settings (a free zenoh
    port, the CAN bus, the start pose, the goal) ← ``--set`` — and validates it before anything starts;
-2. picks the CAN bus as ``../shared/testing.md`` asks: socketcan ``vcan0`` if present; udp_multicast if this
+2. picks the CAN bus: socketcan ``vcan0`` if present; udp_multicast if this
    process already lives in a private network namespace (a test run); otherwise udp_multicast inside a
    private namespace (``runtime.netns``) that it creates for the two processes on the bus, the driver and
    the simulated motor stack. That pair runs under a small group process (``python -m runtime.launcher

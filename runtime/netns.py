@@ -1,6 +1,7 @@
 """A cross-process CAN bus for tests and ``rhex-servo up --sim``: vcan0 if present, else a private netns.
 
-The kernel here has no SocketCAN (see ../shared/testing.md), so the fallback is python-can's
+The development machines' kernel is built without CAN (``ip link add dev vcan0 type vcan`` answers "Unknown
+device type"; on an ordinary Linux host ``modprobe vcan`` makes vcan0), so the fallback is python-can's
 ``udp_multicast`` interface — which must never multicast on a real interface. It is therefore only offered
 inside a network namespace that this module created (environment marker ``RHEX_PRIVATE_NETNS=1``) and
 whose only interface is ``lo``, set up with a multicast route:

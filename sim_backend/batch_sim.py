@@ -7,7 +7,7 @@ the true flow does) and f̄₂/‖∇φ‖ (the same speed) — in a pseudo-time
 away, geometric near the goal (the f̄₂ spiral around W^c turns at a rate ∝ 1/‖q − q*‖). Per-robot step-size
 control rejects a step that raises φ under f₁ or drifts off the level set under f̄₂ (relative level_tol) and
 retries with a third of the step; accepted steps grow the step by 1.5×. Only the sign of σ enters (f̄₂ phase
-direction = sign σ at phase entry); the phase ends at ξ ≥ δ or when σ changes sign (conventions.md,
+direction = sign σ at phase entry); the phase ends at ξ ≥ δ or when σ changes sign (docs/paper-corrections.md,
 misprint 10). Events are detected at step resolution.
 
 With noise (``SimConfig.actuation_noise`` > 0 or a ``sense`` function) the integrator is Euler: the

@@ -1,6 +1,6 @@
 """The robot's camera: pinhole intrinsics, OpenCV lens distortion and how the camera is mounted on the body.
 
-Frames (``shared/conventions.md``): world pose q = (x, y, θ), body +y is the direction of motion, body +x the
+Frames (``docs/paper-corrections.md``): world pose q = (x, y, θ), body +y is the direction of motion, body +x the
 robot's right, body +z up. The camera looks along body +y from height ``mount_height_m`` above the robot's
 origin; its OpenCV frame has x to the right (body +x), y down (body −z) and z forward (body +y).
 

@@ -145,7 +145,7 @@ class RenderedFrame:
     """A rendered camera image and the ground truth used to make it.
 
     ``image`` BGR uint8 (H, W, 3); ``labels`` uint8 (H, W): 1, 2, 3 where beacon i is visible, else 0 (before
-    blur and noise); ``zeta_true`` the beacons' bearings c(q) (rad, conventions.md); ``centroids_px`` (3, 2)
+    blur and noise); ``zeta_true`` the beacons' bearings c(q) (rad, docs/paper-corrections.md); ``centroids_px`` (3, 2)
     centroid of each beacon's visible pixels in the distorted image (NaN if not visible); ``areas_px`` (3,);
     ``axis_px`` (3, 2) the projection of each beacon's mid-height axis point (NaN if behind the camera).
     """

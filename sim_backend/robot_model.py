@@ -1,6 +1,6 @@
 """The simulated RHex's body: a unicycle driven by gait speeds, with the disturbances of a legged robot.
 
-Kinematics (eq. 11, conventions.md): the robot moves along its body +y axis,
+Kinematics (eq. 11, docs/paper-corrections.md): the robot moves along its body +y axis,
 
     ẋ = −sin θ · u₁,   ẏ = cos θ · u₁,   θ̇ = u₂,
 

@@ -2,7 +2,8 @@
 
 Each cell: ``runs`` start poses on the sphere ‖q₀‖ = 5 in (m, m, rad) ("5 meters away from the goal"), γ = 10⁻³,
 the hybrid controller started on f₁ (so N counts the iterations of P, eq. 37, from ∂C_γ), stopping in
-Q_ε = φ⁻¹[0, ε) with ε = 10⁻² ("1 cm") or 10⁻³ ("1 mm") — ε read as a level of φ (conventions.md, misprint 9).
+Q_ε = φ⁻¹[0, ε) with ε = 10⁻² ("1 cm") or 10⁻³ ("1 mm") — ε read as a level of φ
+(docs/paper-corrections.md, misprint 9).
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Session setup: run the whole pytest session inside a private network namespace when CAN needs one.
 
 The kernel here has no vcan, so the cross-process CAN tests use python-can's udp_multicast interface, which
-may only run in a namespace whose sole interface is lo (../shared/testing.md). In ``pytest_configure``,
+may only run in a namespace whose sole interface is lo, so that no multicast ever reaches a real interface
+(``runtime/netns.py``, docs/can.md "Tests"). In ``pytest_configure``,
 unless vcan0 exists or we are already inside our namespace, the run re-execs itself as
 
     unshare --net|-rn sh -c '<lo prelude> && exec "$@"' _ python -m pytest <the same arguments>

@@ -1,6 +1,6 @@
 """From blob centroids to bearings: lens correction, roll correction (eqs. 57–59) and eq. 58.
 
-Conventions (``shared/conventions.md``): OpenCV's normalised x_n is positive to the right, the paper's ι
+Conventions (``docs/paper-corrections.md``): OpenCV's normalised x_n is positive to the right, the paper's ι
 positive to the left, so for a level camera looking along body +y: ζ = π/2 − arctan(x_n); beacons 1, 2, 3
 appear left to right with ζ₁ > ζ₂ > ζ₃.
 

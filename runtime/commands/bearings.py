@@ -1,6 +1,6 @@
 """``rhex-servo bearings IMAGE [IMAGE ...] --camera camera.yaml --colors colors.npz``.
 
-Prints one JSON object per image and line: ``file``, ``zeta`` (radians, beacons 1, 2, 3, conventions.md;
+Prints one JSON object per image and line: ``file``, ``zeta`` (radians, beacons 1, 2, 3, docs/paper-corrections.md;
 null unless OK), ``centroids_px`` (null for beacons without a blob), ``status`` ("OK" or the reason) and
 ``detail``. An image that cannot be read, or has the wrong size, is reported on stderr naming the file, and
 the command then exits 1 after the other images.

@@ -180,7 +180,7 @@ def test_sigma2_is_derivative_of_xi_along_f2() -> None:
 
 
 def test_sigma3_sign_destabilises_center_manifold() -> None:
-    # conventions.md misprint 6: the printed sign stabilises W^c; the rule picks the opposite.
+    # docs/paper-corrections.md misprint 6: the printed sign stabilises W^c; the rule picks the opposite.
     m = NormExactManifold()
     s = destabilising_sign(NORM, m)
     assert s == -1.0

@@ -44,7 +44,7 @@ def test_frame_format_and_truth(renderer: Renderer) -> None:
     assert f.labels.shape == (480, 640)
     np.testing.assert_allclose(f.zeta_true, camera_map(q, LINEAR_LANDMARK))
     assert (f.areas_px > 500).all()
-    # beacons appear 1, 2, 3 from left to right (conventions.md)
+    # beacons appear 1, 2, 3 from left to right (docs/paper-corrections.md)
     assert f.centroids_px[0, 0] < f.centroids_px[1, 0] < f.centroids_px[2, 0]
 
 

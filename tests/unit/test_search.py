@@ -243,3 +243,43 @@ def test_seen_from_behind_fails_after_the_timeout() -> None:
         states.append(d.state)
         assert d.stop
     assert states[-1] == State.FAILED and "behind" in (sup.search_report().failure or "")
+
+
+def test_too_oblique_to_walk_in_with_the_beacons_in_view_sidesteps_by_dead_reckoning() -> None:
+    """Beside the landmark line, facing it: walking towards the goal with the beacons in view is impossible (the
+    goal's direction is outside the headings that keep them in Q), so the robot turns to face the goal, walks by
+    dead reckoning, turns back, and the approach goes on from there."""
+    theta = math.atan2(0.444, -2.827) - math.pi / 2  # facing the middle beacon from (2.827, −0.444)
+    sup = Supervisor(None, None, SupervisorParams())
+    sup.set_goal(NAV, SIGMA, 0.0)
+    q = np.array([2.827, -0.444, theta])
+    reasons, states = [], []
+    for k in range(6000):
+        d = sup.step(observe(q, k * DT))
+        reasons.append(d.reason)
+        states.append(d.state)
+        if d.state in (State.DONE, State.FAILED):
+            break
+        q = move(q, d.forward_mps, d.turn_radps)
+    assert any(r.startswith("SIDESTEP: walking") for r in reasons)
+    assert states[-1] == State.DONE, sup.search_report()
+    assert math.hypot(q[0], q[1] + 1.6) < 0.05
+
+
+def test_the_sidestep_is_bounded_per_goal() -> None:
+    theta = math.atan2(0.444, -2.827) - math.pi / 2
+    for uses, expected in ((0, 0), (1, 1)):
+        sup = Supervisor(None, None, SupervisorParams(sidestep_max_uses=uses))
+        sup.set_goal(NAV, SIGMA, 0.0)
+        q = np.array([2.827, -0.444, theta])
+        walks = 0
+        last = ""
+        for k in range(3000):
+            d = sup.step(observe(q, k * DT))
+            if d.reason.startswith("SIDESTEP: turning to face") and not last.startswith("SIDESTEP: turning to face"):
+                walks += 1
+            last = d.reason
+            if d.state in (State.DONE, State.FAILED):
+                break
+            q = move(q, d.forward_mps, d.turn_radps)
+        assert walks == expected, (uses, walks)

@@ -1,5 +1,5 @@
 """σ₃'s stable-manifold approximation (control.stable_manifold, eqs. 48–52) against the closed form of the
-norm-like case (conventions.md, misprint 5), the invariance order, finite differences, and numerically
+norm-like case (docs/paper-corrections.md, misprint 5), the invariance order, finite differences, and numerically
 integrated stable manifolds of a quadratic field and of the three-beacon f₁."""
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def field_values(fn, q: np.ndarray) -> np.ndarray:
 
 
 def exact_norm_manifold(q: np.ndarray) -> np.ndarray:
-    """J₀(θ)l − J₁(θ)s, l = x cos θ + y sin θ, s = −x sin θ + y cos θ (conventions.md, misprint 5)."""
+    """J₀(θ)l − J₁(θ)s, l = x cos θ + y sin θ, s = −x sin θ + y cos θ (docs/paper-corrections.md, misprint 5)."""
     x, y, th = np.atleast_2d(q).T
     c, s = np.cos(th), np.sin(th)
     return j0(th) * (x * c + y * s) - j1(th) * (-x * s + y * c)
