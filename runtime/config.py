@@ -316,6 +316,9 @@ class SupervisorSection(_Section, frozen=True):
     recover_turn_radps: Positive
     recover_max_distance_m: Positive
     recover_timeout_s: Seconds
+    sidestep_trigger_rad: Annotated[float, Meta(gt=0, le=1.5)]
+    sidestep_max_m: Annotated[float, Meta(gt=0, le=5)]
+    sidestep_max_uses: Annotated[int, Meta(ge=0, le=10)]
     fine_radius_m: Annotated[float, Meta(ge=0, le=0.5)]
     fine_position_tol_m: Annotated[float, Meta(gt=0, le=0.1)]
     fine_heading_tol_rad: Annotated[float, Meta(gt=0, le=0.2)]

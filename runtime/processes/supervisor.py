@@ -118,6 +118,9 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
         recover_max_distance_m=s.recover_max_distance_m,
         recover_timeout_s=s.recover_timeout_s,
         allow_reverse=cfg.gait.allow_reverse,
+        sidestep_trigger_rad=s.sidestep_trigger_rad,
+        sidestep_max_m=s.sidestep_max_m,
+        sidestep_max_uses=s.sidestep_max_uses,
         fine=FineParams(
             radius_m=s.fine_radius_m,
             position_tol_m=s.fine_position_tol_m,
