@@ -7,7 +7,8 @@ chosen region (``sim_backend.starts``). Starts come from ``default_rng(seed)``; 
 ``SeedSequence(seed).spawn(runs)``, so the results do not depend on ``--jobs``.
 
 Outputs in ``--out``: ``runs.jsonl`` (one line per run: start, result, the outcome ``up`` would print, wall
-time), ``summary.json`` and ``report.md``.
+time, and for starts inside Q the planar infimum of the shortest visible path, ``shortest_planar_m``, with
+``path_over_shortest`` = path length / that), ``summary.json`` and ``report.md``.
 """
 
 from __future__ import annotations
@@ -105,9 +106,25 @@ def _one(args: tuple[StackSpec, RobotConfig, int, tuple[float, float, float], in
     }
 
 
-def run_stack(spec: StackSpec, jobs: int = 1, progress: Callable[[int, int], None] | None = None
-              ) -> list[dict[str, Any]]:
-    """Run the campaign; rows in start order whatever ``jobs``."""
+def shortest_paths(cfg: RobotConfig, starts: list[tuple[float, float, float]]) -> list[float | None]:
+    """The planar infimum of the visible path's length (``control.shortest_path``) from each start inside Q to
+    the goal (m); None for a start outside Q, from where no visible path exists."""
+    from control.shortest_path import LatticeSpec, NoPathError, ShortestPathField
+
+    nav = plan_goal(cfg, pose=tuple(float(v) for v in cfg.supervisor.goal)).nav
+    field = ShortestPathField.for_navigation(nav, LatticeSpec(refine=False))
+    out: list[float | None] = []
+    for s in starts:
+        try:
+            out.append(round(float(field.length(s).planar_infimum_m), 4))
+        except NoPathError:
+            out.append(None)
+    return out
+
+
+def run_stack(spec: StackSpec, jobs: int = 1, progress: Callable[[int, int], None] | None = None,
+              shortest: bool = True) -> list[dict[str, Any]]:  # fmt: skip
+    """Run the campaign; rows in start order whatever ``jobs``. ``shortest``: add the shortest visible path."""
     cfg = spec.config()
     starts = plan_starts(spec, cfg)
     seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(spec.seed).spawn(len(starts))]
@@ -125,7 +142,14 @@ def run_stack(spec: StackSpec, jobs: int = 1, progress: Callable[[int, int], Non
                 rows.append(row)
                 if progress:
                     progress(len(rows), len(tasks))
-    return sorted(rows, key=lambda r: r["index"])
+    rows.sort(key=lambda r: r["index"])
+    if shortest:
+        for row, best in zip(rows, shortest_paths(cfg, starts), strict=True):
+            row["shortest_planar_m"] = best
+            path = row["outcome"]["path_length_m"]
+            row["path_over_shortest"] = None if best is None or best <= 0 or not row["outcome"]["reached"] \
+                else round(path / best, 4)  # fmt: skip
+    return rows
 
 
 def _stats(values: list[float]) -> dict[str, float] | None:
@@ -171,6 +195,7 @@ def summarise(rows: list[dict[str, Any]], spec: StackSpec) -> dict[str, Any]:
         "time_to_goal_s": _stats([o["duration_s"] for o in reached]),
         "path_length_m": _stats([o["path_length_m"] for o in reached]),
         "arc_length_ratio": _stats([o["arc_length_ratio"] for o in reached]),
+        "path_over_shortest": _stats([x.get("path_over_shortest") for x in rows if x.get("path_over_shortest")]),
         "search_s": _stats([x["outcome"]["search_s"] for x in searched]),
         "emergencies": _stats([float(x["outcome"]["emergencies"]) for x in rows]),
         "by_start_distance": by_distance,
@@ -208,7 +233,7 @@ def report(summary: dict[str, Any], command: str, where: str) -> str:
     ]
     for key, unit in (("final_position_error_m", "m"), ("final_heading_error_rad", "rad"),
                       ("time_to_goal_s", "s"), ("path_length_m", "m"), ("arc_length_ratio", ""),
-                      ("search_s", "s")):  # fmt: skip
+                      ("path_over_shortest", ""), ("search_s", "s")):  # fmt: skip
         st = s[key]
         if st:
             lines.append(f"- {key}: mean {st['mean']} {unit}, median {st['median']}, p90 {st['p90']}, max {st['max']}")

@@ -49,6 +49,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     g.add_argument("--duration", type=float, default=120.0, help="each run's bound in simulated seconds")
     g.add_argument("--no-disturbances", action="store_true", help="noise, drops, jitter, slip and stride off")
     g.add_argument("--force", action="store_true", help="overwrite the outputs in --out")
+    g.add_argument("--no-shortest", action="store_true",
+                   help="skip the shortest-visible-path column (a lattice search of a few seconds)")
     add_config_arguments(p)
 
 
@@ -92,7 +94,7 @@ def run_stack_command(args: argparse.Namespace) -> int:
     except (ValueError, ConfigError) as e:
         print(f"rhex-servo campaign stack: {e}", file=sys.stderr)
         return 2
-    rows = run_stack(spec, jobs=max(1, args.jobs), progress=progress_bar)
+    rows = run_stack(spec, jobs=max(1, args.jobs), progress=progress_bar, shortest=not args.no_shortest)
     command = "rhex-servo campaign " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["campaign"] else sys.argv[1:])
     files = write(rows, spec, args.out, command)
     summary = json.loads(files[1].read_text())

@@ -36,7 +36,8 @@ def test_goal_frame_errors() -> None:
     assert fa.goal_frame_errors((0.05, -1.58, 0.1), GOAL) == pytest.approx((0.02, 0.05, 0.1))
     # a goal facing −x (θ* = π/2): its lateral axis is +y, its forward axis −x
     assert fa.goal_frame_errors((0.0, 1.0, math.pi / 2), (0.0, 0.0, math.pi / 2)) == pytest.approx((0.0, 1.0, 0.0))
-    assert fa.goal_frame_errors((-2.0, 0.0, 2.0), (0.0, 0.0, math.pi / 2)) == pytest.approx((2.0, 0.0, 2.0 - math.pi / 2))
+    expected = (2.0, 0.0, 2.0 - math.pi / 2)
+    assert fa.goal_frame_errors((-2.0, 0.0, 2.0), (0.0, 0.0, math.pi / 2)) == pytest.approx(expected)
 
 
 @pytest.mark.parametrize("q0", [(0.05, -1.6, 0.0), (-0.06, -1.55, 0.1), (0.03, -1.67, -0.2), (-0.02, -1.62, 0.05),

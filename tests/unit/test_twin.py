@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from runtime.config import load_config
-from runtime.stack_campaign import StackSpec, plan_starts, run_stack, summarise, write
+from runtime.stack_campaign import StackSpec, plan_starts, run_stack, shortest_paths, summarise, write
 from runtime.twin import BearingsCamera, Disturbances, Latencies, Twin, run_twin
 from vision.pipeline import Status
 
@@ -104,8 +104,8 @@ def test_stack_campaign_is_identical_whatever_the_jobs(tmp_path: Path) -> None:
     starts = tmp_path / "starts.txt"
     starts.write_text("# x y theta\n-0.083 -1.93 0.308\n0.3, -2.0, 0.1\n")
     spec = StackSpec(runs=2, seed=5, starts=str(starts), duration_s=60.0)
-    one = run_stack(spec, jobs=1)
-    two = run_stack(spec, jobs=2)
+    one = run_stack(spec, jobs=1, shortest=False)
+    two = run_stack(spec, jobs=2, shortest=False)
     strip = [{k: v for k, v in r.items() if k != "wall_s"} for r in one]
     assert strip == [{k: v for k, v in r.items() if k != "wall_s"} for r in two]
     files = write(one, spec, tmp_path / "out", "test")
@@ -115,3 +115,11 @@ def test_stack_campaign_is_identical_whatever_the_jobs(tmp_path: Path) -> None:
     assert summary["runs"] == 2 and sum(summary["counts"].values()) == 2
     lines = files[0].read_text().splitlines()
     assert [json.loads(x)["start"] for x in lines] == [[-0.083, -1.93, 0.308], [0.3, -2.0, 0.1]]
+
+
+def test_the_shortest_visible_path_column() -> None:
+    """Inside Q: the planar infimum, never below the straight distance; outside Q: None (no visible path)."""
+    inside, outside = (0.3, -1.6, 0.0), (0.0, -1.6, 1.2)
+    best = shortest_paths(CFG, [inside, outside])
+    assert best[1] is None
+    assert best[0] is not None and 0.3 <= best[0] < 2.0  # sideways by 0.3 m costs far more than 0.3 m
