@@ -74,9 +74,10 @@ RUN_DURATION_S = 60.0  # up's own bound from the goal being set
 RUN_TIMEOUT_S = 150.0  # ours, for the whole process (start-up and stop included)
 POSITION_TOL_M = 0.10
 HEADING_TOL_RAD = 0.15
-FINAL_POSITION_M = 0.045
-"""The supervisor declares DONE when the mean of its estimates while standing (SETTLE) is within its 3 cm goal
-tolerance; the truth is within that plus the estimate's own error at 1.6 m (~1 cm)."""
+FINAL_POSITION_M = 0.025
+"""The fine approach declares DONE when the mean of its estimates while standing (SETTLE) is within 1 cm of the
+goal (after at most 4 plans, else within the 3 cm goal tolerance); the truth is within that plus the estimate's
+own error at 1.6 m (~1 cm). The twin's 24 random starts ended within 0.2–1.5 cm."""
 FINAL_HEADING_RAD = 0.07
 """... and within its 0.05 rad heading tolerance plus the estimate's error (~0.01-0.02 rad); it stands still
 before DONE, so no turn overshoots it afterwards (before SETTLE: up to 0.06 rad beyond the tolerance)."""
@@ -394,7 +395,8 @@ def test_reaches_the_goal_without_losing_the_landmark(runs: list[Run], index: in
     assert o["truth_samples"] > 100, context  # the verdict rests on the simulated truth
     assert not o["visibility_lost"] and o["visibility_lost_samples"] == 0, context
     assert o["start"] == pytest.approx(list(r.start), abs=0.02), context
-    assert o["switches"] >= 1, context  # started on f̄₂ and crossed the stable-manifold approximation
+    # started on f̄₂ and crossed the stable-manifold approximation, or reached the fine approach's radius on f̄₂
+    assert o["switches"] >= 1 or o["modes"].get("fine", 0.0) > 0.0, context
     assert o["stopped_by"] == "done"
     assert all(code == 0 for code in o["exit_codes"].values()), context
 
