@@ -147,9 +147,9 @@ def run_mode(mode: str, n_frames: int, rate_hz: float) -> dict[str, object]:
         with Node("bench_pub", cfg, health=False, handle_signals=True) as node:
             fpub = node.publisher(keys.CAMERA_FRAME, shm=(mode == "explicit"))
             cpub = node.publisher(keys.GAIT_COMMAND)
-            while not fpub._pub.matching_status:
-                node.wait(0.01)
-            node.wait(0.3)
+            fpub.wait_matched(10.0, "the bench subscriber's frame subscription")
+            cpub.wait_matched(10.0, "the bench subscriber's command subscription")
+            node.wait(0.3)  # not a synchronisation (both are matched): the first frames are not measured cold
             t_end = time.monotonic() + (n_frames + 10) / rate_hz
             next_frame = time.monotonic()
             for _ in node.ticks(100.0):

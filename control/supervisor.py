@@ -266,6 +266,7 @@ class _Search:
     def new_episode(self) -> None:
         self.turned_rad, self.walked_m = 0.0, 0.0
         self.walk_started_s = self.out_of_order_since_s = None
+        self.sidestep = None  # a turn-walk-turn belongs to the episode it was planned in
 
     def note(self, situation: Situation) -> None:
         if not self.tried or self.tried[-1] != situation.value:
@@ -439,9 +440,14 @@ class Supervisor:
             goal = tuple(float(v) for v in self.nav.goal)  # type: ignore[union-attr]
             view = self.view_geometry()
             window: tuple[float, float] = (-np.inf, np.inf)
-            if view is not None:
-                z = camera_map(np.asarray(goal), view.landmark)
-                window = heading_window((float(z[0]), float(z[1]), float(z[2])), view)
+            if view is not None:  # tilts from θ* that keep the beacons in Q both where it stands and at the goal
+                los, his = [], []
+                for x, y in ((float(mean[0]), float(mean[1])), (goal[0], goal[1])):
+                    z = camera_map(np.asarray((x, y, goal[2])), view.landmark)
+                    lo, hi = heading_window((float(z[0]), float(z[1]), float(z[2])), view)
+                    los.append(lo)
+                    his.append(hi)
+                window = (max(los), min(his))
             plan = fa.plan((float(mean[0]), float(mean[1]), float(mean[2])), goal, fine, window)  # type: ignore[arg-type]
             self._go(State.FINE, t, fine_plan=plan, fine_attempts=m.fine_attempts + 1)
             return self._stop(State.FINE, f"fine approach {m.fine_attempts + 1}: planned from the mean pose")
@@ -674,6 +680,7 @@ class Supervisor:
             return self._search_move(diag, obs, view)  # type: ignore[arg-type]
         if m.state in SEARCHING:
             self._go(State.F2, t, sigma_sign=0.0, flips=0)
+            self._search.sidestep = None  # Q entered: whatever was left of a turn-walk-turn is moot
             m = self._m
 
         # -- settling before DONE: stand still and watch the *measured* pose (no prediction: nothing is moving)

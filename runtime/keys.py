@@ -90,6 +90,7 @@ def process_of_alive_key(robot_id: str, full_key: str) -> str | None:
 
 
 Delivery = Literal["ring", "fifo"]
+Congestion = Literal["drop", "block"]
 Priority = Literal["real_time", "interactive_high", "data_high", "data", "data_low", "background"]
 
 
@@ -103,6 +104,12 @@ class Stream:
     ``max_age_s``: default freshness bound for consumers (None: age is not checked).
     ``express``: send at once instead of batching (latency-critical small messages).
     ``shm``: large payloads that go through zenoh shared memory when both ends share a host.
+    ``congestion``: what a publisher's put does when zenoh's transmit queue for its priority is full, on its
+    own session and at every router on the way: ``drop`` the message (after at most ~1 ms), or ``block``
+    until there is room. Every key of the product is ``drop`` — each is a latest-wins stream, or a snapshot
+    the next message repeats (docs/runtime.md, "Congestion control per key"); ``block`` exists for test
+    publishers that send a burst and count every message
+    (``node.publisher(dataclasses.replace(stream, congestion="block"))``).
     """
 
     suffix: str
@@ -115,6 +122,7 @@ class Stream:
     priority: Priority = "data"
     express: bool = False
     shm: bool = False
+    congestion: Congestion = "drop"
     queryable: bool = False
     reply: type[Message] | None = None
 

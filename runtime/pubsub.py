@@ -33,14 +33,49 @@ _PRIORITY = {
     "background": zenoh.Priority.BACKGROUND,
 }
 
+_CONGESTION = {
+    "drop": zenoh.CongestionControl.DROP,
+    "block": zenoh.CongestionControl.BLOCK,
+}
+
+
+def wait_matched(entity: zenoh.Publisher | zenoh.Querier, timeout_s: float, what: str | None = None) -> None:
+    """Return once a raw zenoh publisher has a matching subscriber (a querier: a matching queryable), or raise
+    TimeoutError after ``timeout_s``.
+
+    ``matching_status`` is a ``MatchingStatus`` object, always truthy: the answer is its ``.matching``. The wait
+    is on an event set by a matching listener (declared before the status is read, so a change in between is
+    not missed), not a polling loop. ``what`` names the awaited subscriber or queryable in the error.
+    """
+    matched = threading.Event()
+
+    def on_status(status: zenoh.MatchingStatus) -> None:
+        if status.matching:
+            matched.set()
+
+    listener = entity.declare_matching_listener(on_status)
+    try:
+        if entity.matching_status.matching:
+            matched.set()
+        if not matched.wait(timeout_s):
+            kind = "queryable" if isinstance(entity, zenoh.Querier) else "subscriber"
+            awaited = f" ({what})" if what else ""
+            raise TimeoutError(f"no {kind}{awaited} matched {entity.key_expr} within {timeout_s:g} s")
+    finally:
+        listener.undeclare()
+
 
 class Publisher(Generic[M]):
     """Publishes one stream's messages, filling the header (source, epoch, seq, stamp) and validating first.
 
-    Congestion control is DROP everywhere: a slow consumer must never stall a producer (a stale command is
-    worth nothing; the driver's deadman covers gaps). Streams marked ``shm`` go through a zenoh shared-memory
-    buffer when ``[zenoh] shared_memory`` is on; if allocation fails the message goes as plain bytes and
-    ``shm_fallback`` is counted.
+    Congestion control is the stream's ``congestion`` (``runtime.keys``): DROP for every key of the product,
+    so a slow consumer never stalls a producer (a stale command is worth nothing; the driver's deadman covers
+    gaps); BLOCK only for test publishers that send bursts and count every message. Streams marked ``shm`` go
+    through a zenoh shared-memory buffer when ``[zenoh] shared_memory`` is on; if allocation fails the message
+    goes as plain bytes and ``shm_fallback`` is counted.
+
+    zenoh filters puts on the writer's side: until this session knows of a matching subscriber, a put is not
+    sent at all. :attr:`matching` says whether it knows of one now; :meth:`wait_matched` waits for it.
     """
 
     def __init__(
@@ -62,7 +97,7 @@ class Publisher(Generic[M]):
         self.message_type = stream.message
         self._pub = session.declare_publisher(
             key,
-            congestion_control=zenoh.CongestionControl.DROP,
+            congestion_control=_CONGESTION[stream.congestion],
             priority=_PRIORITY[stream.priority],
             express=stream.express,
         )
@@ -71,6 +106,15 @@ class Publisher(Generic[M]):
         self._shm = shm
         self._provider: Any = None
         self.counts: collections.Counter[str] = collections.Counter()
+
+    @property
+    def matching(self) -> bool:
+        """Whether this session knows of at least one subscriber matching the key (its own ones included)."""
+        return bool(self._pub.matching_status.matching)
+
+    def wait_matched(self, timeout_s: float, what: str | None = None) -> None:
+        """Return once a subscriber matches the key; TimeoutError naming the key (and ``what``) after ``timeout_s``."""
+        wait_matched(self._pub, timeout_s, what)
 
     def publish(self, **fields: Any) -> Message:
         """Build the message from ``fields`` plus a fresh header, send it, and return it."""

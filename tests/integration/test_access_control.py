@@ -10,6 +10,7 @@ it was denied (the router), not only inferred from what did not arrive.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
 import os
 import re
@@ -27,6 +28,7 @@ from runtime import keys, security
 from runtime.config import RobotConfig, load_config
 from runtime.messages import ControllerState, GaitCommand, Goal, GoalReply, encode
 from runtime.node import Node, SessionError
+from runtime.pubsub import wait_matched
 from tests.fixtures.zenoh_net import REPO, Child, NotifySocket, free_port, test_config_text, wait_until
 
 pytestmark = pytest.mark.integration
@@ -152,6 +154,12 @@ def _gait(source: str, seq: int, level: int = 1) -> GaitCommand:
 
 
 N = 100
+BLOCK = zenoh.CongestionControl.BLOCK  # for the tests' bursts, which count every put (docs/runtime.md)
+
+
+def _burst(stream: keys.Stream) -> keys.Stream:
+    """``stream`` published with congestion control BLOCK: a test burst in which every put must leave."""
+    return dataclasses.replace(stream, congestion="block")
 
 
 def wait_matching(node: Node, key: str) -> None:
@@ -159,7 +167,7 @@ def wait_matching(node: Node, key: str) -> None:
     before that, a put is not even sent, so the router would have nothing to deny)."""
     probe = node.session.declare_publisher(key)
     try:
-        wait_until(lambda: probe.matching_status.matching, 5.0, f"{node.name} to see a subscriber on {key}")
+        wait_matched(probe, 5.0, f"seen by {node.name}")
     finally:
         probe.undeclare()
 
@@ -171,40 +179,30 @@ def test_only_the_supervisor_certificate_drives_the_robot(net: SecureNet, nodes:
     vision = nodes("vision", net.config("vision"))
     commands = driver.subscribe(keys.GAIT_COMMAND, max_age_s=None, delivery="fifo", capacity=4 * N)
     everything = sniffer.subscribe_any(keys.everything(ROBOT), capacity=8 * N)
-    authorised = supervisor.publisher(keys.GAIT_COMMAND)
-    hostile = vision.publisher(keys.GAIT_COMMAND)  # a valid certificate, but CN "vision"
+    # 3 × N puts back to back: BLOCK, so that every one leaves its session and reaches the router's judgement
+    authorised = supervisor.publisher(_burst(keys.GAIT_COMMAND))
+    hostile = vision.publisher(_burst(keys.GAIT_COMMAND))  # a valid certificate, but CN "vision"
     key = keys.GAIT_COMMAND.key(ROBOT)
-    wait_matching(supervisor, key)
-    wait_matching(vision, key)
-    # a put right after matching can still be lost: warm the route up with probes until one arrives
-    probes = iter(range(1_000_000))
-
-    def route_ready() -> bool:
-        supervisor.session.put(key, encode(_gait("warmup", next(probes))))
-        return any(m.source == "warmup" for m in commands.drain())
-
-    wait_until(route_ready, 5.0, "the supervisor → driver route", poll_s=0.05)
-    time.sleep(0.1)
-    commands.drain()
-    everything.drain()
+    authorised.wait_matched(5.0, "the driver, seen by the supervisor")
+    hostile.wait_matched(5.0, "the driver, seen by vision")  # else vision's puts would not even be sent
     for i in range(N):
         authorised.publish(speed_level=1, forward_mps=0.1, turn_radps=0.0)
         hostile.publish(speed_level=3, forward_mps=0.3, turn_radps=0.0)
         # A forged message claiming to be the supervisor's: identity is the certificate, not the source field.
-        vision.session.put(key, encode(_gait("supervisor", 10_000 + i, level=2)))
-        time.sleep(0.001)
+        vision.session.put(key, encode(_gait("supervisor", 10_000 + i, level=2)), congestion_control=BLOCK)
     got: list[GaitCommand] = []
     wait_until(lambda: got.extend(commands.drain()) or len(got) >= N, 5.0, "the driver's commands")
-    time.sleep(0.2)  # anything late would arrive now
+    blocked = ("vision", "Put", "ingress", key)
+    # Once the router has denied all 2 × N of vision's puts, none of them can still be on its way to a reader:
+    # the driver's and telemetry's buffers hold everything they will ever get from this burst.
+    wait_until(lambda: net.denied()[blocked] >= 2 * N, 5.0, "the router to log every denied put")
+    denied = net.denied()
+    assert denied[blocked] == 2 * N  # every hostile and forged put, denied at the router
     got += commands.drain()
     assert [m.seq for m in got] == list(range(N))
     assert {(m.source, m.speed_level) for m in got} == {("supervisor", 1)}
     seen = [m for m in everything.drain() if isinstance(m, GaitCommand)]
     assert {(m.source, m.speed_level) for m in seen} == {("supervisor", 1)}, "telemetry saw a blocked command"
-    blocked = ("vision", "Put", "ingress", key)
-    wait_until(lambda: net.denied()[blocked] >= 2 * N, 5.0, "the router to log every denied put")
-    denied = net.denied()
-    assert denied[blocked] == 2 * N  # every hostile and forged put, denied at the router
     assert not [d for d in denied if d[0] == "supervisor" and d[1] == "Put"]
 
 
@@ -236,9 +234,13 @@ def test_every_declared_stream_flows_and_only_to_its_declared_subscribers(
     }
     got: dict[tuple[str, str], set[str]] = {k: set() for k in subs}
     header = ("source", "seq", "stamp_ns", "epoch_ns", "version")
+    # A real route warm-up, so a repeat loop: a publisher's matching status turns true at its first matching
+    # subscriber (its own session's, at once), not when every declared reader's declaration has reached the
+    # router and come back, so each round publishes once on every key until every reader has heard from every
+    # declared publisher (bounded; a put that DROP discards in one round is made up by the next).
     deadline = time.monotonic() + 5.0
     while any(got[k] != expected[k] for k in subs) and time.monotonic() < deadline:
-        for pub in publishers.values():  # again until every declaration has reached the router
+        for pub in publishers.values():
             sample = valid_message(pub.stream.message, rng)
             pub.publish(**{k: getattr(sample, k) for k in pub.stream.message.__struct_fields__ if k not in header})
         time.sleep(0.05)
@@ -258,8 +260,14 @@ def test_only_an_operator_may_set_the_goal(net: SecureNet, nodes: Callable[..., 
 
     supervisor.serve(keys.GOAL, handle)
     operator = nodes("goal", net.config("goal"), liveliness=False, health=False)  # CN "operator"
+    querier = operator.session.declare_querier(keys.GOAL.key(ROBOT))  # only to learn when the queryable is known
+    try:
+        wait_matched(querier, 5.0, "the supervisor's goal queryable, seen by the operator")
+    finally:
+        querier.undeclare()
     request = operator.make(Goal, kind="pose", pose=(0.0, -1.0, 0.0))
-    replies = wait_until(lambda: operator.query(keys.GOAL, request, timeout_s=1.0), 5.0, "the operator's reply")
+    replies = operator.query(keys.GOAL, request, timeout_s=2.0)
+    assert replies, "no reply from the supervisor's goal queryable"
     assert isinstance(replies[0], GoalReply) and replies[0].accepted
     for cn in ("vision", "telemetry", "driver"):
         intruder = nodes(f"{cn}-goal", net.config("goal", identity=cn), liveliness=False, health=False)
@@ -275,12 +283,12 @@ def test_telemetry_may_only_subscribe(net: SecureNet, nodes: Callable[..., Node]
     telemetry = nodes("telemetry", net.config("telemetry"))
     for stream in (keys.GAIT_COMMAND, keys.CONTROL_STATE):
         wait_matching(telemetry, stream.key(ROBOT))
-    for i in range(10):
-        telemetry.session.put(keys.GAIT_COMMAND.key(ROBOT), encode(_gait("telemetry", i)))
+    for i in range(10):  # a burst the router must count whole: BLOCK
+        telemetry.session.put(keys.GAIT_COMMAND.key(ROBOT), encode(_gait("telemetry", i)), congestion_control=BLOCK)
         state = ControllerState(
             source="telemetry", seq=i, stamp_ns=time.monotonic_ns(), mode="f1", u_forward_mps=0.1, u_turn_radps=0.0
         )
-        telemetry.session.put(keys.CONTROL_STATE.key(ROBOT), encode(state))
+        telemetry.session.put(keys.CONTROL_STATE.key(ROBOT), encode(state), congestion_control=BLOCK)
     for stream in (keys.GAIT_COMMAND, keys.CONTROL_STATE):
         blocked = ("telemetry", "Put", "ingress", stream.key(ROBOT))
         wait_until(lambda b=blocked: net.denied()[b] >= 10, 5.0, f"telemetry's puts on {stream.suffix} denied")
@@ -300,7 +308,13 @@ def test_a_process_holds_only_its_own_liveliness_token(net: SecureNet, nodes: Ca
     spoof = ("vision", "Liveliness Token", "ingress", keys.alive_key(ROBOT, "driver2"))
     wait_until(lambda: net.denied()[spoof], 5.0, f"the router to deny {spoof}")
     assert ("driver2", True) not in changes
-    assert "driver2" not in watcher.alive_processes(timeout_s=0.5)
+    # an answer that lists the real tokens (an empty one would prove nothing) and not the spoofed one
+    listed = wait_until(
+        lambda: (names := watcher.alive_processes()) >= {"vision", "driver"} and names,
+        5.0,
+        "a liveliness query listing vision and the driver",
+    )
+    assert "driver2" not in listed
 
 
 def _raw_client(port: int, ca: Path, cert: Path | None, key: Path | None, endpoint: str = "tls") -> zenoh.Config:

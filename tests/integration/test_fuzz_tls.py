@@ -39,6 +39,7 @@ import zenoh
 
 from runtime import keys, security
 from runtime.messages import Health, MessageError, Reject, decode
+from runtime.pubsub import wait_matched
 from tests.fixtures.graph import PROCESSES, ROBOT, Graph, GraphError, GraphSpec, is_walk_cmd, observer_config
 from tests.integration.test_safety_chain import _hostile_payloads
 
@@ -47,7 +48,7 @@ pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
 MAKE_CERTS = REPO / "deploy" / "make-certs.sh"
 ROUNDS = 2  # the hostile set is sent this many times per key (the random payload differs each time)
-SETTLE_S = 0.3  # after a pause or a burst: what is in flight arrives (the condition under test, not a sync)
+BLOCK = zenoh.CongestionControl.BLOCK  # the attacks are bursts counted put by put: none may be dropped on the way
 REJECTIONS = tuple(r.value for r in Reject)
 DROPPED = ("overwritten", "overflow")  # a ring(1)/fifo subscription drops unchecked samples, and counts them
 
@@ -167,6 +168,22 @@ class HealthBoard:
             self._sub.undeclare()
 
 
+def quiet(
+    board: HealthBoard, readers: Sequence[str], label: str, after: float, timeout_s: float = 10.0
+) -> dict[str, dict[str, int]]:
+    """The readers' counters once nothing more arrives on ``label``: two Health reports in a row from every
+    reader with the same received count (a bounded wait on what the readers report, not a settling sleep)."""
+    deadline = time.monotonic() + timeout_s
+    previous = board.fresh(readers, after)
+    while True:
+        current = board.fresh(readers, time.monotonic())
+        if all(current[r].get(f"{label}.received", 0) == previous[r].get(f"{label}.received", 0) for r in readers):
+            return current
+        if time.monotonic() > deadline:
+            raise GraphError(f"{label} still arriving at {readers} after {timeout_s} s: {current}")
+        previous = current
+
+
 def delta(after: dict[str, int], before: dict[str, int], label: str, names: Sequence[str]) -> int:
     return sum(after.get(f"{label}.{n}", 0) - before.get(f"{label}.{n}", 0) for n in names)
 
@@ -224,23 +241,20 @@ def test_hostile_input_from_stolen_certificates_is_rejected_and_unauthorised_inp
             thief = tls_client(graph.port, stolen, publisher, ca)
             t_pause = graph.pause(publisher)  # from now on the readers count the attack alone
             try:
-                time.sleep(SETTLE_S)
-                before = board.fresh(readers, time.monotonic())
+                before = quiet(board, readers, label, t_pause)  # the paused publisher's last puts have landed
                 # 1. unauthorised certificates: the router denies their puts; nothing reaches a reader
                 probe = sessions["telemetry"].declare_publisher(key)
                 try:  # telemetry's CN learns of subscribers (so its puts do leave its session, to be denied)
-                    deadline = time.monotonic() + 5.0
-                    while not probe.matching_status.matching:
-                        assert time.monotonic() < deadline, f"telemetry's session never saw a subscriber on {key}"
-                        time.sleep(0.01)
+                    wait_matched(probe, 5.0, f"a reader, seen by telemetry's session on {key}")
                 finally:
                     probe.undeclare()
                 refused = 0
                 for session in sessions.values():
                     for payload in _hostile_payloads(stream, rng):
-                        session.put(key, payload)
+                        session.put(key, payload, congestion_control=BLOCK)
                         refused += 1
-                time.sleep(SETTLE_S)
+                # Nothing is awaited here: a denied put never arrives, so there is no event to wait for. A put let
+                # through that arrives after this snapshot is counted in step 2, whose exact count then fails.
                 unauthorised = board.fresh(readers, time.monotonic())
                 for r in readers:
                     got = delta(unauthorised[r], before[r], label, ("received",))
@@ -248,18 +262,14 @@ def test_hostile_input_from_stolen_certificates_is_rejected_and_unauthorised_inp
                 # 2. a stolen authorised certificate: every payload arrives, none is accepted, each is counted
                 probe = thief.declare_publisher(key)
                 try:
-                    deadline = time.monotonic() + 5.0
-                    while not probe.matching_status.matching:
-                        assert time.monotonic() < deadline, f"the stolen {publisher} certificate sees no subscriber"
-                        time.sleep(0.01)
+                    wait_matched(probe, 5.0, f"a reader, seen by the stolen {publisher} certificate")
                 finally:
                     probe.undeclare()
                 sent = 0
                 for _ in range(ROUNDS):
                     for payload in _hostile_payloads(stream, rng):
-                        thief.put(key, payload)
+                        thief.put(key, payload, congestion_control=BLOCK)
                         sent += 1
-                        time.sleep(0.002)
                 deadline = time.monotonic() + 5.0
                 while True:
                     after = board.fresh(readers, time.monotonic())
@@ -272,7 +282,10 @@ def test_hostile_input_from_stolen_certificates_is_rejected_and_unauthorised_inp
                     accepted = delta(after[r], unauthorised[r], label, ("accepted",))
                     rejected = delta(after[r], unauthorised[r], label, REJECTIONS)
                     dropped = delta(after[r], unauthorised[r], label, DROPPED)
-                    assert received == sent, f"{r}: {received} of the {sent} stolen-certificate puts on {key} arrived"
+                    assert received == sent, (
+                        f"{r}: {received} puts on {key} arrived for the {sent} stolen-certificate ones"
+                        + (" (more: an unauthorised put got through late)" if received > sent else "")
+                    )
                     assert accepted == 0, f"{r} accepted {accepted} hostile payloads on {key}"
                     assert rejected + dropped == received, (r, key, received, rejected, dropped, after[r])
                     assert rejected > 0, (r, key, after[r])
@@ -286,12 +299,12 @@ def test_hostile_input_from_stolen_certificates_is_rejected_and_unauthorised_inp
                     thief.close()
             assert time.monotonic() - t_pause < 10.0
             assert not graph.exited(), f"a process died under hostile input on {key}: {graph.exited()}"
-        time.sleep(SETTLE_S)
+        # the graph works on after the attack: every process is back and reporting (and so the driver's loop has
+        # run since the last hostile command arrived: any CAN frame it was going to send is on the bus)
+        board.fresh(list(PROCESSES), time.monotonic(), timeout_s=15.0)
         walking = [f for f in graph.bus_frames(mark) if is_walk_cmd(f)]
         assert not walking, f"{len(walking)} walking GAIT_CMD frames on the bus (the supervisor is idle: forged)"
         assert not graph.exited(), f"a process died under hostile input: {graph.exited()}\n{graph.describe()}"
-        # the graph works on after the attack: every process is back and reporting
-        board.fresh(list(PROCESSES), time.monotonic(), timeout_s=15.0)
     finally:
         board.close()
         for s in sessions.values():

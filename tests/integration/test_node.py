@@ -2,11 +2,16 @@
 """The node base across real processes: router subprocess, client sessions over tcp/127.0.0.1, signals, sd_notify.
 
 Every network here is a router on a free loopback port with multicast scouting off; every child is stopped by
-PID at teardown; every wait is bounded.
+PID at teardown; every wait is bounded. A publisher waits for its subscriber with ``Publisher.wait_matched``
+(zenoh sends nothing before it knows of one); a test that sends a burst and counts every message publishes it
+with congestion control BLOCK (``_burst``): under DROP, zenoh may drop a put when its transmit queue is full,
+which a loaded machine reaches after two or three back-to-back express puts (docs/runtime.md, "Congestion
+control per key").
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import threading
@@ -14,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from runtime import keys
 from runtime.config import load_config
@@ -27,6 +33,7 @@ from runtime.messages import (
     encode,
 )
 from runtime.node import EXIT_CONFIG, EXIT_NO_ROUTER, EXIT_OK, Node, NodeError
+from runtime.pubsub import wait_matched
 from tests.fixtures.zenoh_net import (  # noqa: F401  (fixtures)
     Child,
     client_session,
@@ -49,11 +56,32 @@ def _node(config_path: Path, name: str, **kw: object) -> Node:
     return Node(name, load_config(config_path), handle_signals=False, **kw)  # type: ignore[arg-type]
 
 
+def _burst(stream: keys.Stream) -> keys.Stream:
+    """``stream`` published with congestion control BLOCK: for a test burst in which every message must arrive."""
+    return dataclasses.replace(stream, congestion="block")
+
+
+def test_waiting_for_a_subscriber_fails_in_bounded_time_when_nobody_subscribes(router, node_config) -> None:
+    with _node(node_config, "pose") as a:
+        pub = a.publisher(keys.POSE)
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError, match=r"^no subscriber \(the supervisor\) matched rhex/test/pose/estimate "
+                                               r"within 0\.5 s$"):
+            pub.wait_matched(0.5, "the supervisor")
+        waited = time.monotonic() - t0
+        assert 0.5 <= waited < 5.0, f"waited {waited:.2f} s"
+        assert not pub.matching
+        with _node(node_config, "supervisor") as b:  # the same wait returns once somebody does subscribe
+            b.subscribe(keys.POSE)
+            pub.wait_matched(5.0, "the supervisor")
+            assert pub.matching
+
+
 def test_two_clients_exchange_typed_messages_through_the_router(router, node_config, client_session) -> None:
     with _node(node_config, "supervisor") as a, _node(node_config, "driver") as b:
         sub = b.subscribe(keys.GAIT_COMMAND, delivery="fifo", capacity=16, max_age_s=5.0)
-        pub = a.publisher(keys.GAIT_COMMAND)
-        wait_until(lambda: pub._pub.matching_status, 5.0, "the subscriber to be matched")
+        pub = a.publisher(_burst(keys.GAIT_COMMAND))  # five express puts back to back: none may be dropped
+        pub.wait_matched(5.0, "the driver's subscription")
         sent = [pub.publish(speed_level=i % 3, forward_mps=[0.0, 0.1, 0.2][i % 3], turn_radps=0.1 * i)
                 for i in range(5)]
         got = [sub.recv(timeout_s=5.0) for _ in range(5)]
@@ -63,12 +91,13 @@ def test_two_clients_exchange_typed_messages_through_the_router(router, node_con
 
         # A raw, independent client session on the same router injects garbage and a wrong type:
         # both are rejected with a counted reason and the next good message still arrives.
-        raw = client_session()
-        key = keys.GAIT_COMMAND.key("test")
-        raw.put(key, b"\xc1 not msgpack")
-        raw.put(key, encode(Health(source="x", seq=0, stamp_ns=time.monotonic_ns(), process="x",
-                                   state="running", healthy=True, uptime_s=0.0)))
-        raw.put(key, encode(sent[-1]))  # a replay of the last command
+        raw = client_session().declare_publisher(keys.GAIT_COMMAND.key("test"),
+                                                 congestion_control=zenoh.CongestionControl.BLOCK)
+        wait_matched(raw, 5.0, "the driver's subscription, seen from the raw session")
+        raw.put(b"\xc1 not msgpack")
+        raw.put(encode(Health(source="x", seq=0, stamp_ns=time.monotonic_ns(), process="x",
+                              state="running", healthy=True, uptime_s=0.0)))
+        raw.put(encode(sent[-1]))  # a replay of the last command
         # Two sessions, no ordering between them: let the injected samples land before the next good one.
         wait_until(lambda: sub.counters().get("received", 0) == 8, 5.0, "the three injected samples")
         last = pub.publish(speed_level=0, forward_mps=0.0, turn_radps=0.0, stop=True)
@@ -85,8 +114,8 @@ def test_ring_keeps_only_the_newest_and_fifo_counts_overflow(router, node_config
     with _node(node_config, "pose") as a, _node(node_config, "supervisor") as b:
         ring = b.subscribe(keys.POSE, max_age_s=5.0)  # declared ring(1)
         fifo = b.subscribe(keys.POSE, delivery="fifo", capacity=3, max_age_s=5.0)
-        pub = a.publisher(keys.POSE)
-        wait_until(lambda: pub._pub.matching_status, 5.0, "the subscribers to be matched")
+        pub = a.publisher(_burst(keys.POSE))  # ten puts back to back, every one counted by both buffers
+        pub.wait_matched(5.0, "the supervisor's subscriptions")
         for i in range(10):
             pub.publish(valid=False, status="no_bearings", bearings_seq=i, bearings_stamp_ns=0, frame_stamp_ns=0)
         wait_until(lambda: ring.counters().get("received", 0) == 10, 5.0, "10 samples on the ring")
@@ -102,16 +131,10 @@ def test_staleness_is_judged_when_the_value_is_used(router, node_config) -> None
     with _node(node_config, "pose") as a, _node(node_config, "supervisor") as b:
         sub = b.subscribe(keys.POSE, max_age_s=0.2)
         pub = a.publisher(keys.POSE)
-        wait_until(lambda: pub._pub.matching_status, 5.0, "the subscriber to be matched")
-
-        def publish_and_check() -> bool:  # a put right after matching can still be lost: repeat until one lands
-            if sub.counters().get("received", 0) >= 1:
-                return True
-            pub.publish(valid=True, status="OK", x_m=0.1, y_m=-1.0, theta_rad=0.0, bearings_seq=0,
-                        bearings_stamp_ns=0, frame_stamp_ns=0)
-            return False
-
-        wait_until(publish_and_check, 5.0, "the pose to arrive", poll_s=0.05)
+        pub.wait_matched(5.0, "the supervisor's subscription")
+        pub.publish(valid=True, status="OK", x_m=0.1, y_m=-1.0, theta_rad=0.0, bearings_seq=0,
+                    bearings_stamp_ns=0, frame_stamp_ns=0)  # one put into an empty queue: DROP cannot drop it
+        wait_until(lambda: sub.counters().get("received", 0) >= 1, 5.0, "the pose to arrive")
         time.sleep(0.3)  # the value ages in the buffer: this is the condition under test, not synchronisation
         assert sub.try_recv() is None
         assert sub.counters()["stale"] == 1
@@ -122,7 +145,7 @@ def test_camera_frames_through_shared_memory(router, node_config) -> None:
     with _node(node_config, "capture") as a, _node(node_config, "vision") as b:
         sub = b.subscribe(keys.CAMERA_FRAME, max_age_s=5.0)
         pub = a.publisher(keys.CAMERA_FRAME)
-        wait_until(lambda: pub._pub.matching_status, 5.0, "the subscriber to be matched")
+        pub.wait_matched(5.0, "vision's subscription")
         data = bytes(range(256)) * (640 * 480 * 3 // 256)
         sent = pub.publish(width=640, height=480, capture_stamp_ns=time.monotonic_ns(), data=data)
         got = sub.recv(timeout_s=5.0)
@@ -137,8 +160,13 @@ def test_goal_queryable_round_trip_and_bad_request(router, node_config, client_s
             return sup.make(GoalReply, accepted=True, pose=goal.pose, zeta_goal=(2.0, 1.57, 1.1))
 
         sup.serve(keys.GOAL, on_goal)
+        querier = op.session.declare_querier(keys.GOAL.key("test"))  # only to learn when the queryable is known
+        try:
+            wait_matched(querier, 5.0, "the supervisor's goal queryable")
+        finally:
+            querier.undeclare()
         request = op.make(Goal, kind="pose", pose=(0.0, -1.6, 0.0))
-        replies = wait_until(lambda: op.query(keys.GOAL, request, timeout_s=2.0), 10.0, "a goal reply")
+        replies = op.query(keys.GOAL, request, timeout_s=2.0)
         assert len(replies) == 1 and isinstance(replies[0], GoalReply)
         assert replies[0].accepted and replies[0].pose == (0.0, -1.6, 0.0) and replies[0].source == "supervisor"
 
@@ -164,12 +192,16 @@ def test_liveliness_token_disappears_when_the_process_is_killed(router, node_con
         child = spawn("victim", ["idle", "victim", "--config", str(node_config)], module=IDLE)
         child.wait_ready()
         assert appeared.wait(5.0), "the victim's token never appeared"
-        assert "victim" in watcher.alive_processes()
+        # A liveliness query right after the subscriber saw the token was seen (twice in ~25 runs of this file,
+        # load average 7-9 on 2 cores) to return no token at all, not even the router's: ask until it answers
+        # with both, bounded. The absence check below asks the same way, so an empty answer cannot pass it.
+        wait_until(lambda: {"router", "victim"} <= watcher.alive_processes(), 5.0, "a query listing the victim")
         killed_at = time.monotonic()
         child.kill()  # SIGKILL: no chance to undeclare anything
         assert vanished.wait(5.0), "the token outlived its process"
         print(f"liveliness token gone {1000 * (events[-1][2] - killed_at):.1f} ms after SIGKILL")
-        assert "victim" not in watcher.alive_processes()
+        wait_until(lambda: "router" in (names := watcher.alive_processes()) and "victim" not in names, 5.0,
+                   "a query listing the router but not the victim")
 
 
 def test_client_reconnects_after_the_router_restarts(router, node_config) -> None:
@@ -181,7 +213,11 @@ def test_client_reconnects_after_the_router_restarts(router, node_config) -> Non
             pub.publish(speed_level=1, forward_mps=0.1, turn_radps=0.0)
             return sub.recv(timeout_s=0.1)
 
+        pub.wait_matched(5.0, "the driver's subscription")
         assert wait_until(one_through, 5.0, "a command before the restart")
+        # After the restart, publishing until one command lands is the measurement, not a warm-up papered over:
+        # both clients reconnect and re-declare to the new router on their own retry schedules, and the time
+        # until a command gets through again is what this test reports.
         router.kill()
         assert wait_until(lambda: not a.session.info.routers_zid(), 5.0, "the client to notice the router died")
         restarted_at = time.monotonic()
@@ -289,8 +325,10 @@ def test_echo_prints_messages_and_rejections_as_json_lines(router, node_config, 
     echo.wait_ready()
     with _node(node_config, "supervisor", health=False) as a:
         pub = a.publisher(keys.GAIT_COMMAND)
-        wait_until(lambda: pub._pub.matching_status, 5.0, "echo to subscribe")
+        pub.wait_matched(5.0, "echo's subscription")
         sent = pub.publish(speed_level=2, forward_mps=0.2, turn_radps=-0.3)
+        # Two sessions have no order between them: the garbage goes once echo has printed the command.
+        wait_until(lambda: echo.stdout().endswith("\n"), 5.0, "echo to print the command")
         client_session().put(keys.GAIT_COMMAND.key("test"), b"\x81\xa4type")  # truncated
         assert echo.wait(timeout_s=10.0) == EXIT_OK, echo.stderr()
     lines = [json.loads(line) for line in echo.stdout().splitlines()]
@@ -312,7 +350,7 @@ def test_pose_invalid_carries_no_numbers_end_to_end(router, node_config) -> None
     with _node(node_config, "pose") as a, _node(node_config, "supervisor") as b:
         sub = b.subscribe(keys.POSE, max_age_s=5.0)
         pub = a.publisher(keys.POSE)
-        wait_until(lambda: pub._pub.matching_status, 5.0, "the subscriber to be matched")
+        pub.wait_matched(5.0, "the supervisor's subscription")
         with pytest.raises(ValueError):
             pub.publish(valid=False, status="stale_bearings", x_m=1.0, y_m=0.0, theta_rad=0.0,
                         bearings_seq=1, bearings_stamp_ns=0, frame_stamp_ns=0)

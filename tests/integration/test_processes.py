@@ -34,6 +34,7 @@ from runtime.cli import main as cli_main
 from runtime.config import load_config
 from runtime.messages import GaitCommand, encode
 from runtime.node import EXIT_CONFIG, Node
+from runtime.pubsub import wait_matched
 from tests.fixtures.graph import Recorder
 from tests.fixtures.zenoh_net import (  # noqa: F401  (fixtures)
     Child,
@@ -162,6 +163,11 @@ def test_gait_commands_over_zenoh_move_the_twin_and_silence_ends_in_deadman_stop
     status.wait_for(lambda s: s.heartbeat_age_s is not None and "NO_HEARTBEAT" not in s.faults, 10.0,
                     what="the driver hearing the motor stack")
     command_key = keys.GAIT_COMMAND.key(ROBOT)
+    probe = observer.declare_publisher(command_key)  # the observer's puts leave once it knows the driver's subscription
+    try:
+        wait_matched(probe, 5.0, "the driver's subscription, seen by the observer")
+    finally:
+        probe.undeclare()
 
     # garbage and a stale command are rejected by the driver's Receiver (and the robot does not move)
     # (one at a time: the command subscription keeps only the newest sample, so a second one put at once
@@ -180,7 +186,7 @@ def test_gait_commands_over_zenoh_move_the_twin_and_silence_ends_in_deadman_stop
     start_truth = truth.since()[-1]
     with Node("supervisor", load_config(node_config), handle_signals=False, health=False) as supervisor:
         pub = supervisor.publisher(keys.GAIT_COMMAND)
-        wait_until(lambda: pub._pub.matching_status.matching, 5.0, "the driver's subscription")
+        pub.wait_matched(5.0, "the driver's subscription")
         t_end = time.monotonic() + 1.5
         while time.monotonic() < t_end:
             last_command = pub.publish(speed_level=2, forward_mps=0.2, turn_radps=0.1)
