@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "telemetry": ("telemetry", "log everything to Rerun: live viewer (gRPC) and/or an .rrd recording"),
     "up": ("up", "start the whole process graph (--sim: simulated robot) and print the outcome as JSON"),
     "optimal-path": ("optimal_path", "shortest path keeping the beacons in view (lattice search), as JSON"),
+    "twin": ("twin", "one run of the lockstep twin (every process's core on a simulated clock); outcome as JSON"),
     "replay": ("replay", "re-run the supervisor's and pose's cores on a flight recording (.mcap), report divergences"),
 }
 

@@ -213,7 +213,8 @@ def replay(recording: Recording, processes: Iterable[str] = PROCESSES,
     if unknown:
         raise ReplayError(f"cannot replay {unknown}: replayable processes are {list(PROCESSES)}")
     cfg = config_of(recording)
-    t0 = int(recording.provenance.get("started_monotonic_ns") or 0)
+    prov = recording.provenance
+    t0 = int(prov.get("sim_t0_ns") or prov.get("started_monotonic_ns") or 0)  # a twin's clock is simulated
     collected = _Collected((m.key, m.message) for m in recording.messages())
     results = []
     for proc in processes:

@@ -43,6 +43,7 @@ import numpy as np
 from control.camera_map import camera_map
 from drivers.can_bus import ReceivedFrame
 from drivers.gait_driver import GaitDriverCore
+from runtime import keys
 from runtime.config import RobotConfig
 from runtime.launcher import SETTLE_S, Outcome, OutcomeTracker
 from runtime.messages import (
@@ -188,18 +189,24 @@ class BearingsCamera:
 
 
 class _Wire:
-    """A message stream between two stages: stamps the header, encodes, decodes through a Receiver."""
+    """A message stream between two stages: stamps the header, encodes, decodes through a Receiver; with a
+    recorder, writes every message sent to it under the stream's key (as the graph's telemetry would)."""
 
-    def __init__(self, message_type: type[Any], source: str, max_age_s: float | None, clock: Callable[[], int]):
+    def __init__(self, message_type: type[Any], source: str, max_age_s: float | None, clock: Callable[[], int],
+                 key: str = "", recorder: Any = None) -> None:  # fmt: skip
         self.type = message_type
         self.source = source
         self.seq = 0
         self.receiver: Receiver[Any] = Receiver(message_type, max_age_s=max_age_s, clock_ns=clock)
         self.clock = clock
+        self.key = key
+        self.recorder = recorder
 
     def send(self, **fields: Any) -> tuple[Message, bytes]:
         msg = self.type(source=self.source, epoch_ns=T0_NS, seq=self.seq, stamp_ns=self.clock(), **fields)
         self.seq += 1
+        if self.recorder is not None:
+            self.recorder.record(self.key, msg, log_time_ns=msg.stamp_ns)
         return msg, encode(msg)
 
     def receive(self, payload: bytes) -> Any | None:
@@ -222,6 +229,7 @@ class Twin:
         tolerance_m: float = 0.10,
         tolerance_rad: float = 0.15,
         record_path: bool = False,
+        recorder: Any = None,
     ) -> None:
         if level not in LEVELS:
             raise ValueError(f"level must be one of {LEVELS}, got {level!r}")
@@ -256,13 +264,15 @@ class Twin:
         self.supervisor = SupervisorCore(cfg)
         self.supervisor.set_plan(plan_goal(cfg, pose=goal))
         self.driver = GaitDriverCore(wiring.gait_driver_config(cfg), self.t_s)
-        # the wires, with the subscriptions' max ages (runtime/keys.py)
-        self.w_bearings_pose = _Wire(Bearings, "vision", None, clock)
+        # the wires, with the subscriptions' max ages (runtime/keys.py); recorded under their keys if asked
+        rid, rec = cfg.robot.id, recorder
+        self.w_bearings_pose = _Wire(Bearings, "vision", None, clock, keys.BEARINGS.key(rid), rec)
         self.w_bearings_sup = Receiver(Bearings, max_age_s=None, clock_ns=clock)
-        self.w_pose = _Wire(PoseEstimate, "pose", cfg.supervisor.max_pose_age_s, clock)
-        self.w_cmd = _Wire(GaitCommand, "supervisor", cfg.driver.deadman_timeout_s, clock)
-        self.w_state = _Wire(ControllerState, "supervisor", None, clock)
-        self.w_truth = _Wire(SimTruth, "sim_robot", None, clock)
+        self.w_pose = _Wire(PoseEstimate, "pose", cfg.supervisor.max_pose_age_s, clock, keys.POSE.key(rid), rec)
+        self.w_cmd = _Wire(GaitCommand, "supervisor", cfg.driver.deadman_timeout_s, clock,
+                           keys.GAIT_COMMAND.key(rid), rec)  # fmt: skip
+        self.w_state = _Wire(ControllerState, "supervisor", None, clock, keys.CONTROL_STATE.key(rid), rec)
+        self.w_truth = _Wire(SimTruth, "sim_robot", None, clock, keys.SIM_TRUTH.key(rid), rec)
         self.tracker = OutcomeTracker(goal, tolerance_m, tolerance_rad)
         self.tracker.set_goal(goal, T0_NS)
         self.frames = self.frames_dropped = self.commands = self.can_frames = 0
@@ -438,6 +448,31 @@ class Twin:
                     for r, n in rec.counts.items() if r != "accepted"}  # fmt: skip
         return TwinRun(outcome, (self.now - T0_NS) / 1e9, self.frames, self.frames_dropped, self.commands,
                        self.can_frames, rejected, self.path)  # fmt: skip
+
+
+def record_twin(
+    cfg: RobotConfig,
+    start: tuple[float, float, float],
+    path: str,
+    *,
+    level: str = "bearings",
+    seed: int = 0,
+    duration_s: float = 120.0,
+    disturbances: Disturbances | None = None,
+    force: bool = False,
+) -> TwinRun:
+    """One twin run written to an MCAP flight recording (the format of ``up --record RUN.mcap``, on the
+    simulated clock: ``provenance.clock`` says so and ``sim_t0_ns`` is its origin)."""
+    from runtime.config import config_to_dict
+    from runtime.recording import Recorder, provenance
+
+    prov = provenance(configs={"graph": config_to_dict(cfg)})
+    prov.update(clock="simulated", sim_t0_ns=T0_NS,
+                twin={"start": list(start), "level": level, "seed": seed, "duration_s": duration_s,
+                      "disturbances": asdict(disturbances or Disturbances())})  # fmt: skip
+    with Recorder(path, provenance=prov, frames_policy="none", force=force) as rec:
+        twin = Twin(cfg, start, level=level, seed=seed, disturbances=disturbances, recorder=rec)
+        return twin.run(duration_s)
 
 
 def run_twin(

@@ -123,3 +123,22 @@ def test_the_shortest_visible_path_column() -> None:
     best = shortest_paths(CFG, [inside, outside])
     assert best[1] is None
     assert best[0] is not None and 0.3 <= best[0] < 2.0  # sideways by 0.3 m costs far more than 0.3 m
+
+
+def test_a_twin_recording_replays_identically_through_the_same_cores(tmp_path: Path) -> None:
+    """The twin writes the graph's recording format; replaying it through the supervisor's and pose's cores
+    gives back every recorded output bit for bit (one implementation of each decision)."""
+    from runtime.recording import read_recording
+    from runtime.replay import replay
+    from runtime.twin import record_twin
+
+    path = tmp_path / "twin.mcap"
+    run = record_twin(CFG, (-0.083, -1.93, 0.308), str(path), seed=3, duration_s=40.0)
+    assert run.outcome.reached
+    rec = read_recording(path)
+    counts = rec.validate()
+    assert rec.provenance["clock"] == "simulated" and rec.provenance["twin"]["seed"] == 3
+    assert sum(n for k, n in counts.items() if k.endswith("drive/command")) == run.commands
+    results = {r.process: r for r in replay(rec)}
+    assert results["supervisor"].identical and results["supervisor"].compared == 2 * run.commands
+    assert results["pose"].identical and results["pose"].compared > 100
