@@ -22,10 +22,7 @@ FORBIDDEN = (
 
 # Files that still cite the desk, relative to the repository root. Remove an entry once its citations are gone
 # (the second test fails until then, so this list only shrinks).
-KNOWN_EXCEPTIONS: tuple[str, ...] = (
-    # the session's working agreement for helpers, deleted when the session ends
-    "docs/HELPERS.md",
-)
+KNOWN_EXCEPTIONS: tuple[str, ...] = ()
 
 SKIP_DIRS = {".git", ".venv", "__pycache__", ".pytest_cache", ".ruff_cache"}
 SKIP_TOP_DIRS = {"build", "dist", "out"}  # build outputs, ignored by .gitignore
