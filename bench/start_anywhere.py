@@ -87,8 +87,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         if not v:
             return None
         a = np.asarray(v, dtype=float)
-        return {"mean": round(float(a.mean()), 2), "median": round(float(np.median(a)), 2),
-                "p90": round(float(np.percentile(a, 90)), 2), "max": round(float(a.max()), 2)}
+        return {"mean": round(float(a.mean()), 4), "median": round(float(np.median(a)), 4),
+                "p90": round(float(np.percentile(a, 90)), 4), "max": round(float(a.max()), 4)}
 
     return {
         "runs": n,
