@@ -8,8 +8,8 @@ the poses measured while standing (SETTLE), executed with the pose estimate as f
 
 1. ``TILT`` — rotate in place to the goal heading tilted by ±α, chosen so that walking along it removes the
    lateral offset; α is at most ``max_tilt_rad`` and inside the headings that keep the beacons in Q;
-2. ``SHIFT`` — walk at the slowest gait, forwards or backwards (whichever also reduces the longitudinal
-   offset), holding that heading, until the lateral offset (goal frame) changes sign;
+2. ``SHIFT`` — walk backwards at the slowest gait (away from the landmark, where the beacons draw together and
+   stay in Q), holding that heading, until the lateral offset (goal frame) changes sign;
 3. ``ALIGN`` — rotate in place to the goal heading;
 4. ``ADVANCE`` — walk straight forwards or backwards until the longitudinal offset changes sign;
 5. then stand (SETTLE) and judge the mean pose again; the supervisor replans a bounded number of times.
@@ -99,7 +99,9 @@ def plan(
     lon_sign = 1.0 if e_lon >= 0 else -1.0
     if abs(e_lat) <= 0.5 * params.position_tol_m or tilt_window[0] > tilt_window[1]:
         return Plan(goal, goal[2], 0.0, 0.0, lon_sign, Phase.ALIGN)
-    direction = -lon_sign if abs(e_lon) > 0.5 * params.position_tol_m else 1.0
+    # Backwards: away from the landmark (the goal faces it), where the beacons draw together, so a tilt that
+    # keeps them in Q where the shift starts keeps them in Q all along it; ADVANCE then walks straight back.
+    direction = -1.0
     # lateral velocity along l is −direction·v·sin α: it must have the sign of −e_lat
     tilt_sign = (1.0 if e_lat > 0 else -1.0) * direction
     lo, hi = tilt_window

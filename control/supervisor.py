@@ -441,6 +441,7 @@ class Supervisor:
             view = self.view_geometry()
             window: tuple[float, float] = (-np.inf, np.inf)
             if view is not None:  # tilts from θ* that keep the beacons in Q both where it stands and at the goal
+                view = replace(view, margin_rad=max(view.margin_rad, 0.05))
                 los, his = [], []
                 for x, y in ((float(mean[0]), float(mean[1])), (goal[0], goal[1])):
                     z = camera_map(np.asarray((x, y, goal[2])), view.landmark)

@@ -122,7 +122,7 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
         sidestep_max_m=s.sidestep_max_m,
         sidestep_max_uses=s.sidestep_max_uses,
         fine=FineParams(
-            radius_m=s.fine_radius_m,
+            radius_m=s.fine_radius_m if cfg.gait.allow_reverse else 0.0,  # its manoeuvre walks backwards
             position_tol_m=s.fine_position_tol_m,
             heading_tol_rad=s.fine_heading_tol_rad,
             max_tilt_rad=s.fine_max_tilt_rad,
