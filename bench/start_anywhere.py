@@ -8,7 +8,8 @@ on a small machine would measure the machine), and writes
 * ``runs.jsonl`` — one line per run: the start, the exit code and the outcome ``up`` printed;
 * ``summary.json`` — how many runs reached the goal, failed their search (exit 5, with the reason), did not
   reach it in ``--duration``, or failed otherwise; time to goal and time searching;
-* ``report.md`` — the same as a table, with the command line and the machine.
+* ``report.md`` — the same as a table, with the command line and the machine;
+* with ``--keep-logs``, ``logs/<run>/`` — every process's log of each run (to diagnose a miss).
 
 Regions (``--region``): ``box`` — x ∈ [−2.5, 2.5] m, y ∈ [−4, −0.5] m, θ ∈ [−0.8, 0.8] rad in front of the
 landmark (beacons on the x axis, the robot looking along +y); ``disc`` — within 4 m of the landmark's middle
@@ -42,9 +43,13 @@ def classify(code: int, outcome: dict[str, Any] | None) -> str:
     return {0: "reached", 5: "search_failed", 4: "not_reached", 3: "not_up"}.get(code, "failed")
 
 
-def run_one(start: tuple[float, float, float], duration_s: float, extra: list[str]) -> dict[str, Any]:
+def run_one(start: tuple[float, float, float], duration_s: float, extra: list[str],
+            run_dir: Path | None = None) -> dict[str, Any]:  # fmt: skip
+    """One ``up --sim`` run; ``run_dir``: keep its processes' logs there (``up --run-dir``)."""
     argv = [sys.executable, "-m", "runtime.cli", "up", "--sim", "--headless", "--duration", f"{duration_s:g}",
             "--start", *(f"{v:g}" for v in start), *extra]
+    if run_dir is not None:
+        argv += ["--run-dir", str(run_dir)]
     t0 = time.monotonic()
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=duration_s + 180)
     outcome = None
@@ -154,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-goal-distance-m", type=float, default=0.3)
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--force", action="store_true", help="overwrite DIR's outputs")
+    p.add_argument("--keep-logs", action="store_true", help="keep every run's process logs in DIR/logs/<run>")
     p.add_argument("up_args", nargs="*", help="more arguments for `up` (after --), e.g. --set k=v")
     args = p.parse_args(argv)
     args.argv = list(argv if argv is not None else sys.argv[1:])
@@ -168,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict[str, Any]] = []
     with (out / "runs.jsonl").open("w") as fh:
         for i, start in enumerate(starts, 1):
-            row = run_one(start, args.duration, args.up_args)
+            logs = out / "logs" / f"{i:03d}" if args.keep_logs else None
+            row = run_one(start, args.duration, args.up_args, logs)
             rows.append(row)
             fh.write(json.dumps(row, ensure_ascii=False) + "\n")
             fh.flush()
