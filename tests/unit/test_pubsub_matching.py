@@ -49,7 +49,8 @@ def _publisher(session: zenoh.Session, stream: keys.Stream) -> Publisher[Message
 
 def test_waiting_for_a_subscriber_times_out_when_nobody_subscribes(session: zenoh.Session) -> None:
     pub = _publisher(session, keys.POSE)
-    assert pub._pub.matching_status, "zenoh's MatchingStatus is truthy even unmatched: never test it for truth"
+    # zenoh's MatchingStatus object is truthy even unmatched; its bool is `.matching`
+    assert pub._pub.matching_status.matching is False
     assert not pub.matching
     t0 = time.monotonic()
     with pytest.raises(TimeoutError, match=r"^no subscriber \(the supervisor\) matched rhex/unit/pose/estimate "):
