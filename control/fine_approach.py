@@ -25,6 +25,8 @@ import math
 from dataclasses import dataclass
 from enum import StrEnum
 
+from control.camera_map import wrap_angle
+
 
 class Phase(StrEnum):
     TILT = "TILT"
@@ -79,7 +81,8 @@ class Plan:
 
 
 def wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
+    """An angle wrapped to (−π, π] (``control.camera_map.wrap_angle`` for one float)."""
+    return float(wrap_angle(a))
 
 
 def goal_frame_errors(q: tuple[float, float, float], goal: tuple[float, float, float]) -> tuple[float, float, float]:

@@ -415,11 +415,8 @@ class Supervisor:
         return predict_pose(base, self._sent, obs.frame_t_s - lag, obs.t_s)
 
     def _near_goal(self, q: np.ndarray, scale: float = 1.0) -> bool:
-        p, goal = self.params, self.nav.goal  # type: ignore[union-attr]
-        return bool(
-            np.hypot(q[0] - goal[0], q[1] - goal[1]) <= scale * p.goal_position_tol_m
-            and abs(np.angle(np.exp(1j * (q[2] - goal[2])))) <= scale * p.goal_heading_tol_rad
-        )
+        p = self.params
+        return self._within(q, scale * p.goal_position_tol_m, scale * p.goal_heading_tol_rad)
 
     def _within(self, q: np.ndarray, radius_m: float, heading_rad: float) -> bool:
         goal = self.nav.goal  # type: ignore[union-attr]
