@@ -18,7 +18,9 @@ situation              seen                                                     
                        the seen beacons already at the opposite edge)
 ``OUT_OF_ORDER``       all three, not in the order 1, 2, 3 from left to right (seen from   none: report
                        behind the landmark line)
-``IN_VIEW``            nothing wrong with the bearings (with ``margin_rad`` to spare)      none
+``IN_VIEW``            nothing wrong with the bearings (with ``margin_rad`` to spare)      centre the image
+                       but no usable pose (a blob at the image border, merged blobs):      between Q's limits,
+                       the search centres ζ₁ and ζ₃ between Q's limits, then walks          then walk (below)
 =====================  ===============================================================  ====================
 
 Bearings follow the project's convention: ζ is counter-clockwise from body +x, straight ahead is π/2, beacon
@@ -163,7 +165,12 @@ def diagnose(
             return Diagnosis(Situation.BEACONS_LEFT, 1.0, f"b1 at {left:.3f} rad, left limit {view.zeta_max:.3f}")
         if right < view.zeta_min + m:
             return Diagnosis(Situation.BEACONS_RIGHT, -1.0, f"b3 at {right:.3f} rad, right limit {view.zeta_min:.3f}")
-        return Diagnosis(Situation.IN_VIEW, 0.0, "all three inside Q")
+        # nothing wrong with the bearings, yet no usable pose (e.g. a blob touching the image border): the most
+        # room on both sides is with the landmark's image centred between Q's limits; turn towards that centre
+        # (a centred image gives turn_sign 0: rotation cannot help, the caller walks instead)
+        off = (float(seen[0]) + float(seen[2])) / 2 - (view.zeta_max + view.zeta_min) / 2
+        sign = 0.0 if abs(off) <= max(m, 0.02) else (1.0 if off > 0 else -1.0)
+        return Diagnosis(Situation.IN_VIEW, sign, f"all three inside Q, image centre {off:+.3f} rad off Q's")
     seen_names = ", ".join(f"b{i + 1}" for i in idx)
     if missing_left and missing_right:
         return Diagnosis(Situation.TOO_CLOSE, 0.0, f"only {seen_names} seen, beacons missing on both sides")

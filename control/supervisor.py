@@ -473,6 +473,14 @@ class Supervisor:
         if s.sidestep is not None:
             return self._sidestep_move(t)
         sit = diag.situation
+        if sit == Situation.IN_VIEW and diag.turn_sign == 0.0:
+            # centred and still no usable pose: rotation cannot help; a wide image means near (back away), a
+            # narrow one far or oblique (walk in) — the recovery walks below, with their bounds
+            seen = self._seen(obs)
+            span = float(seen[0] - seen[2]) if seen[0] is not None and seen[2] is not None else 0.0
+            close = span > 0.5 * view.width and p.allow_reverse
+            sit = Situation.TOO_CLOSE if close else Situation.TOO_FAR
+            diag = Diagnosis(sit, 0.0, f"{diag.detail}; no usable pose with the image centred")
         s.note(sit)
         if sit != Situation.OUT_OF_ORDER:
             s.out_of_order_since_s = None
@@ -496,9 +504,6 @@ class Supervisor:
                     f"{what} in {s.turned_rad:.2f} rad of rotation (last: {sit.value}, {diag.detail})", sit
                 )
             sign = diag.turn_sign
-            if sit == Situation.IN_VIEW:  # bearings fine, pose still outside Q: centre the beacons (§IV-A.4)
-                vals = [z for z in self._seen(obs) if z is not None]
-                sign = (1.0 if np.mean(vals) >= np.pi / 2 else -1.0) if vals else m.turn_sign
             rate = p.sweep_turn_radps if sit == Situation.NOTHING_SEEN else p.emergency_turn_radps
             if m.state != State.EMERGENCY_ROTATE:
                 self._go(State.EMERGENCY_ROTATE, t, turn_sign=sign)

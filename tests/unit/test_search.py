@@ -107,6 +107,19 @@ def test_recovery_situations_from_bearings_alone(q: tuple[float, float, float], 
         assert shortest_rotation_into_q(q) is None
 
 
+def test_in_view_without_a_pose_turns_towards_the_centre_of_q() -> None:
+    """All three inside Q's limits, but no usable pose (e.g. b3's blob touching the image border): turn so that
+    the image of the landmark is centred between Q's limits — the way that gives both ends the most room."""
+    centre = (VIEW.zeta_max + VIEW.zeta_min) / 2
+    b3_near_right = (centre + 0.36, centre + 0.11, VIEW.zeta_min + 0.06)  # mean bearing left of centre, span right
+    d = diagnose(b3_near_right, VIEW)
+    assert d.situation == Situation.IN_VIEW
+    assert d.turn_sign == -1.0  # right: every bearing grows, b3 leaves the right edge (the mean would say left)
+    mirrored = tuple(2 * centre - z for z in reversed(b3_near_right))
+    assert diagnose(mirrored, VIEW).turn_sign == 1.0
+    assert diagnose((centre + 0.3, centre, centre - 0.3), VIEW).turn_sign == 0.0  # centred: rotation cannot help
+
+
 def test_too_close_is_predicted_from_two_seen_beacons() -> None:
     q = (0.0, -0.75, 0.4)  # turned left: b1, b2 seen, b3 beyond the right edge; too close to fit all three
     seen = seen_from(q)
@@ -190,6 +203,39 @@ def test_from_outside_q_enters_q_and_reaches_the_goal(start: tuple[float, float,
     report = sup.search_report()
     assert report.failure is None and report.never_seen == ()
     assert first_servo < len(states)
+
+
+def observe_with_edge_blobs(q: np.ndarray, t: float, edge_rad: float) -> Observation:
+    """As :func:`observe`, but vision gives no pose while a beacon is within ``edge_rad`` of the lens's edge
+    (its blob touches the image border: AT_IMAGE_EDGE), though every bearing is reported."""
+    obs = observe(q, t)
+    seen = obs.seen
+    assert seen is not None
+    at_edge = any(z is not None and abs(z - math.pi / 2) > LENS_HALF - edge_rad for z in seen)
+    if not at_edge:
+        return obs
+    return Observation(t, None, True, False, obs.mean_bearing_rad, seen=seen)
+
+
+@pytest.mark.parametrize("start", [(0.688, -0.609, 0.74), (0.6, -0.7, -0.2), (-0.5, -0.65, 0.55)])
+def test_no_pose_with_all_three_in_view_is_not_an_endless_rotation(start: tuple[float, float, float]) -> None:
+    """The deployed graph once ended "never seen in 6.6 rad" beside the landmark: all three bearings inside Q, a
+    blob at the image border, and the old rule (centre the *mean* bearing) turning b3 further out, then back."""
+    edge = 0.12  # wider than Q's margin to the lens edge (0.05): inside Q yet no pose, as near the landmark
+    sup = Supervisor(None, None, SupervisorParams())
+    sup.set_goal(NAV, SIGMA, 0.0)
+    q = np.asarray(start, dtype=float)
+    states: list[State] = []
+    for k in range(3000):
+        d = sup.step(observe_with_edge_blobs(q, k * DT, edge))
+        states.append(d.state)
+        if d.state in (State.DONE, State.FAILED):
+            break
+        q = move(q, d.forward_mps, d.turn_radps)
+    report = sup.search_report()
+    assert report.failure is None, report
+    assert State.F2 in states
+    assert report.turned_rad < 2 * math.pi
 
 
 def test_the_search_turns_the_short_way() -> None:
