@@ -169,14 +169,13 @@ def measure(
     telemetry: bool = False,
 ) -> RateResult:
     """One rate: run the graph, observe zenoh and the bus, return the figures."""
-    import zenoh
-
     from drivers import gait_protocol as gp
     from drivers.can_bus import CanLink
     from runtime import keys, netns
-    from runtime.config import default_config
+    from runtime.config import default_config, load_config
     from runtime.launcher import free_tcp_port, free_udp_port
     from runtime.messages import Bearings, ControllerState, GaitCommand, Goal, GoalReply, PoseEstimate, decode, encode
+    from runtime.session import open_session
 
     robot = default_config().robot.id
     port = free_tcp_port()
@@ -223,16 +222,8 @@ def measure(
     ]  # fmt: skip
     err = open(workdir / f"up-{rate_hz:g}.stderr", "wb")
     up = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, stdin=subprocess.DEVNULL)
-    conf = zenoh.Config()
-    for k, v in {
-        "mode": "client",
-        "connect/endpoints": [f"tcp/127.0.0.1:{port}"],
-        "scouting/multicast/enabled": False,
-        "connect/timeout_ms": 30000,
-        "connect/exit_on_failure": False,
-    }.items():
-        conf.insert_json5(k, json.dumps(v))
-    session = zenoh.open(conf)
+    observer = load_config(None, [f'zenoh.connect=["tcp/127.0.0.1:{port}"]', "zenoh.mode=client"])
+    session = open_session(observer)
     lock = threading.Lock()
     bearings: dict[int, int] = {}
     published: dict[int, int] = {}

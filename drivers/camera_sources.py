@@ -11,11 +11,9 @@ others:
            on the monotonic clock, else the time ``grab()`` returned
 ``replay`` a video file or a folder of images (sorted by name), paced at ``rate_hz``, optionally looping;
            the stamp is the time the frame was handed out (a replay has no exposure time of its own)
-``sim``    the simulated camera: renders the view of :mod:`sim_backend.render` from a true pose
-           (incl. pitch and roll) handed in by the process at each tick (the capture process takes the
-           first ``sim/truth`` sample after the tick); the stamp is the true pose's stamp. It models what
-           the renderer models, and nothing of a real sensor's timing (no exposure time, no rolling
-           shutter, no frame drops)
+``sim``    (not in this registry: the simulator's ``SimCamera``, opened by the capture process) renders the
+           view from a true pose (incl. pitch and roll) handed in at each tick; the stamp is the true
+           pose's stamp. It models what the renderer models, and nothing of a real sensor's timing
 ``iidc``   FireWire IIDC through libdc1394 (ctypes, :mod:`drivers.iidc`), optional
 =========  =========================================================================================
 
@@ -41,12 +39,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from sim_backend.render import Renderer
 
 IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp"})
 
@@ -152,33 +147,10 @@ class CaptureSettings:
 
 
 @dataclass(frozen=True)
-class TruePose:
-    """The simulated robot's true state as the camera needs it: pose (m, m, rad), camera pitch and roll
-    disturbances (rad, body frame as in sim_backend.camera_model), and the monotonic stamp (ns) it held at."""
-
-    x_m: float
-    y_m: float
-    theta_rad: float
-    pitch_rad: float
-    roll_rad: float
-    stamp_ns: int
-
-
-PoseFeed = Callable[[float], TruePose | None]
-"""``feed(timeout_s)`` → the true pose of the simulated exposure (the capture process gives the first one
-published after the call), waiting up to ``timeout_s``; None if none came."""
-
-
-@dataclass(frozen=True)
 class SourceContext:
-    """What some sources need from the process that opens them, each built only if the source uses it.
+    """What sources take from the process that opens them: ``clock_ns``/``sleep``, time (tests inject a fake
+    clock to check pacing without waiting)."""
 
-    ``renderer``/``pose_feed``: factories for the simulated camera. ``clock_ns``/``sleep``: time (tests
-    inject a fake clock to check pacing without waiting).
-    """
-
-    renderer: Callable[[], Renderer] | None = None
-    pose_feed: Callable[[], PoseFeed] | None = None
     clock_ns: Callable[[], int] = time.monotonic_ns
     sleep: Callable[[float], None] = time.sleep
 
@@ -188,15 +160,26 @@ class SourceContext:
 SOURCES: dict[str, str] = {
     "v4l2": "drivers.camera_sources:V4L2Camera",
     "replay": "drivers.camera_sources:ReplayCamera",
-    "sim": "drivers.camera_sources:SimCamera",
     "iidc": "drivers.iidc:IIDCCamera",
 }
-"""Source name → ``module:Class``; each class has ``open(settings, context) -> Camera``. Imported lazily."""
+"""Source name → ``module:Class``; each class has ``open(settings, context) -> Camera``. Imported lazily.
+
+The simulated camera (``capture.source = "sim"``) is not a driver: it lives with the simulator
+(``sim_backend.sim_camera.SimCamera``) and the capture process opens it with the renderer and the true-pose
+feed it needs."""
+
+SIMULATED = frozenset({"sim"})
+"""Source names the capture process opens from the simulator, not from this registry."""
 
 
 def source_class(name: str, field_name: str = "capture.source") -> Any:
     """The class registered as ``name``; CameraConfigError naming ``field_name`` if there is none."""
     target = SOURCES.get(name) if isinstance(name, str) else None
+    if target is None and name in SIMULATED:
+        raise CameraConfigError(
+            f"{field_name} = {name!r}: the simulated camera needs a renderer and a true-pose feed from its "
+            "process (rhex-servo capture provides both from sim/truth)"
+        )
     if target is None:
         raise CameraConfigError(
             f"{field_name}: unknown camera source {name!r} (known: {', '.join(sorted(SOURCES))})"
@@ -442,62 +425,3 @@ class ReplayCamera(Camera):
             self._closed = True
             if self._video is not None:
                 self._video.release()
-
-
-# ------------------------------------------------------------------------------------------------ sim
-
-
-class SimCamera(Camera):
-    """The simulated camera: at each tick of ``rate_hz``, renders the landmark from the pose feed's true pose.
-
-    The render uses the pose's pitch and roll as camera disturbances and the configured sensor noise and
-    blur; the noise pattern changes with every frame (``seed`` = frame counter). The frame's stamp is the
-    true pose's stamp, so downstream latency and staleness are measured from the moment the pose held.
-    """
-
-    name = "sim"
-
-    def __init__(self, renderer: Renderer, feed: PoseFeed, settings: CaptureSettings, context: SourceContext) -> None:
-        self.renderer = renderer
-        self._feed = feed
-        self._settings = settings
-        self._pacer = Pacer(settings.rate_hz, context.clock_ns, context.sleep)
-        self._seq = 0
-
-    @classmethod
-    def open(cls, settings: CaptureSettings, context: SourceContext) -> SimCamera:
-        if context.renderer is None or context.pose_feed is None:
-            raise CameraConfigError(
-                f"{settings.field('source')} = 'sim': the simulated camera needs a renderer and a true-pose "
-                "feed from its process (rhex-servo capture provides both from sim/truth)"
-            )
-        renderer = context.renderer()
-        w, h = renderer.camera.size
-        if (w, h) != (settings.width_px, settings.height_px):
-            raise CameraConfigError(
-                f"camera.width_px×height_px {settings.width_px}×{settings.height_px}: the renderer's camera is {w}×{h}"
-            )
-        return cls(renderer, context.pose_feed(), settings, context)
-
-    def describe(self) -> str:
-        c = self.renderer.camera
-        return f"sim {c.width_px}×{c.height_px} fx {c.fx_px:g} px @ {self._settings.rate_hz:g} Hz"
-
-    def read(self, timeout_s: float = 1.0) -> Frame:
-        from sim_backend.render import Disturbance
-
-        self._pacer.wait()
-        pose = self._feed(timeout_s)
-        if pose is None:
-            raise CameraTimeoutError(f"sim: no fresh true pose within {timeout_s:g} s (is sim-robot running?)")
-        dist = Disturbance(
-            roll_rad=pose.roll_rad,
-            pitch_rad=pose.pitch_rad,
-            noise_sigma=self._settings.pixel_noise_std,
-            blur_sigma_px=self._settings.blur_sigma_px,
-        )
-        rendered = self.renderer.render((pose.x_m, pose.y_m, pose.theta_rad), dist, seed=self._seq)
-        frame = Frame(rendered.image, pose.stamp_ns, self._seq)
-        self._seq += 1
-        return frame
-

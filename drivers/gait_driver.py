@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import itertools
 import json
 import logging
@@ -42,6 +43,7 @@ from dataclasses import asdict, dataclass, fields
 from enum import StrEnum
 from typing import Any
 
+from control.gait_levels import GaitLevels, quantise
 from drivers import gait_protocol as gp
 from drivers.can_bus import (
     CanLink,
@@ -169,6 +171,11 @@ class GaitDriverConfig:
         if self.retry_max_s < self.retry_initial_s:
             raise DriverConfigError(f"{where}: field 'retry_max_s' must be ≥ 'retry_initial_s'")
 
+    @functools.cached_property
+    def levels(self) -> GaitLevels:
+        """The gaits as the quantiser takes them."""
+        return GaitLevels.from_speeds(self.gait_speeds_mps, self.max_turn_radps, self.allow_reverse)
+
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str = "driver config") -> GaitDriverConfig:
         """Build from a TOML-like table; unknown keys are errors naming the key."""
@@ -228,27 +235,14 @@ class QuantisedCommand:
 
 
 def quantise_command(forward_mps: float, turn_radps: float, config: GaitDriverConfig) -> QuantisedCommand:
-    """Snap a forward speed to the nearest gait speed (ties to the slower), clamp the turn rate (pure)."""
-    speeds = config.gait_speeds_mps
-    clamped: list[str] = []
-    sign = -1 if forward_mps < 0 else 1
-    magnitude = abs(forward_mps)
-    if sign < 0 and not config.allow_reverse:
-        clamped.append("forward_mps")
-        magnitude, sign = 0.0, 1
-    if magnitude > speeds[-1]:
-        clamped.append("forward_mps")
-    level = min(range(len(speeds)), key=lambda i: (abs(speeds[i] - magnitude), i))
-    forward = sign * speeds[level] if level else 0.0
-    turn = turn_radps
-    if abs(turn) > config.max_turn_radps:
-        clamped.append("turn_radps")
-        turn = math.copysign(config.max_turn_radps, turn)
-    turn = round(turn, 3)  # the wire resolution (1 mrad/s), so that "unchanged" means unchanged on the wire
-    if turn == 0.0:
-        turn = 0.0  # drop -0.0
-    mode = gp.GaitMode.WALK if (level or turn) else gp.GaitMode.STAND
-    return QuantisedCommand(mode, float(forward), float(turn), sign * level, tuple(clamped))
+    """Snap a forward speed to the nearest gait speed (ties to the slower), clamp the turn rate (pure).
+
+    The one quantiser of the tree (``control.gait_levels.quantise``), with the driver's policy: a small
+    forward request rounds to stand.
+    """
+    q = quantise(forward_mps, turn_radps, config.levels)
+    mode = gp.GaitMode.WALK if q.moving else gp.GaitMode.STAND
+    return QuantisedCommand(mode, q.forward_mps, q.turn_radps, q.speed_level, q.clamped)
 
 
 # --------------------------------------------------------------------------------------------- outputs

@@ -4,11 +4,11 @@ A flight recording (``up --record RUN.mcap``, ``docs/recording.md``) holds every
 with the configuration the run used (its provenance). Replay feeds the *same* cores the processes run with
 those inputs, in recorded order, and compares what they produce with what was recorded, field by field:
 
-* **supervisor** — :class:`~runtime.processes.supervisor.SupervisorCore`. Each recorded ControllerState names
+* **supervisor** — :class:`~control.supervisor_core.SupervisorCore`. Each recorded ControllerState names
   what its step had: the clock reading (``step_ns``), the pose it used (``pose_seq``) and the newest bearings
   it had taken in (``bearings_seq``); the goal is adopted at the step whose ControllerState first shows it.
   Outputs: the ControllerState and the GaitCommand of every step. Bit-exact on the same machine and version.
-* **pose** — :func:`~runtime.processes.pose_node.estimate` on the Bearings each PoseEstimate names, with the
+* **pose** — :func:`~control.pose_estimate.estimate` on the Bearings each PoseEstimate names, with the
   estimate's own stamp as the clock (the process read its clock a few µs earlier: a verdict of STALE_BEARINGS
   right at the age limit can differ, and is then reported as a divergence).
 
@@ -28,12 +28,13 @@ from typing import Any
 
 import msgspec
 
+from control.goal import GoalRefusedError
+from control.pose_estimate import estimate
 from runtime import keys
 from runtime.config import RobotConfig
 from runtime.messages import Bearings, ControllerState, GaitCommand, Message, PoseEstimate
 from runtime.processes import wiring
-from runtime.processes.pose_node import estimate
-from runtime.processes.supervisor import GoalRefusedError, SupervisorCore, plan_goal
+from runtime.processes.supervisor import core_for
 from runtime.recording import Recording, RecordingError
 
 PROCESSES = ("supervisor", "pose")
@@ -145,7 +146,7 @@ def replay_supervisor(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str
     if missing or (states and states[0].seq != 0):
         out.notes.append(f"the recording lost supervisor messages (seq {missing[:5]}…): compared what is there")
     by_seq = {m.seq: m for m in commands}
-    core = SupervisorCore(cfg)
+    core = core_for(cfg)
     goal: tuple[float, float, float] | None = None
     fed = -1
     state_key, cmd_key = keys.CONTROL_STATE.key(robot_id), keys.GAIT_COMMAND.key(robot_id)
@@ -156,7 +157,7 @@ def replay_supervisor(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str
         if st.goal is not None and st.goal != goal:
             goal = st.goal
             try:
-                core.set_plan(plan_goal(cfg, pose=goal))
+                core.set_plan(core.plan_goal(pose=goal))
             except GoalRefusedError as e:
                 out.notes.append(f"the recorded goal {goal} does not plan here: {e}")
                 return out

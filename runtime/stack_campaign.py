@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from runtime.config import RobotConfig, load_config
-from runtime.processes.supervisor import plan_goal
+from runtime.processes.supervisor import plan_for
 from runtime.twin import LEVELS, Disturbances, run_twin
 from sim_backend.starts import REGIONS, draw_starts, read_starts
 
@@ -66,7 +66,7 @@ def plan_starts(spec: StackSpec, cfg: RobotConfig) -> list[tuple[float, float, f
     """The campaign's start poses (the region's first ``runs`` draws, or the file's first ``runs`` lines)."""
     goal = tuple(float(v) for v in cfg.supervisor.goal)
     if spec.starts in REGIONS:
-        nav = plan_goal(cfg, pose=goal).nav
+        nav = plan_for(cfg, pose=goal).nav
         return draw_starts(spec.runs, spec.seed, spec.starts, goal, inside_q=lambda q: bool(nav.inside([q])[0]))  # type: ignore[arg-type]
     starts = read_starts(spec.starts)
     if len(starts) < spec.runs:
@@ -111,7 +111,7 @@ def shortest_paths(cfg: RobotConfig, starts: list[tuple[float, float, float]]) -
     the goal (m); None for a start outside Q, from where no visible path exists."""
     from control.shortest_path import LatticeSpec, NoPathError, ShortestPathField
 
-    nav = plan_goal(cfg, pose=tuple(float(v) for v in cfg.supervisor.goal)).nav
+    nav = plan_for(cfg, pose=tuple(float(v) for v in cfg.supervisor.goal)).nav
     field = ShortestPathField.for_navigation(nav, LatticeSpec(refine=False))
     out: list[float | None] = []
     for s in starts:

@@ -9,13 +9,13 @@ stage              core (shared with the process)
 robot, motor stack ``sim_backend.robot_model.RobotModel`` at ``[sim_robot] physics_rate_hz``;
                    ``sim_backend.motor_stack.MotorStackCore`` (GAIT_CMD/STOP in, its watchdog, MOTOR_STATUS
                    out at 50 Hz), exactly as ``MotorStackTwin`` steps them
-truth              ``runtime.processes.sim_robot.truth_fields`` → SimTruth at ``truth_rate_hz``
+truth              ``sim_backend.truth.truth_fields`` → SimTruth at ``truth_rate_hz``
 camera             pixels: ``sim_backend.render.Renderer`` with the pose's pitch and roll and the sensor
-                   noise, as ``drivers.camera_sources.SimCamera``; bearings: :class:`BearingsCamera` (the
+                   noise, as ``sim_backend.sim_camera.SimCamera``; bearings: :class:`BearingsCamera` (the
                    camera model's projection, the pipeline's failure statuses, measured bearing noise)
-vision             pixels: ``vision.pipeline.BeaconPipeline``; both: ``vision_node.bearings_fields``
-pose               ``runtime.processes.pose_node.estimate``
-supervisor         ``runtime.processes.supervisor.SupervisorCore`` (stepped on each pose, or after 1.5
+vision             pixels: ``vision.pipeline.BeaconPipeline``; both: ``vision.report.bearings_fields``
+pose               ``control.pose_estimate.estimate``
+supervisor         ``control.supervisor_core.SupervisorCore`` (stepped on each pose, or after 1.5
                    periods without one, as the process loop does)
 driver             ``drivers.gait_driver.GaitDriverCore`` (deadman, rate limit, refresh, heartbeat),
                    polled at its own deadlines as ``GaitDriverLoop`` does
@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from control.camera_map import camera_map
+from control.pose_estimate import estimate
 from drivers.can_bus import ReceivedFrame
 from drivers.gait_driver import GaitDriverCore
 from runtime import keys
@@ -58,13 +59,12 @@ from runtime.messages import (
 )
 from runtime.processes import wiring
 from runtime.processes.driver_node import command_input
-from runtime.processes.pose_node import estimate
-from runtime.processes.sim_robot import truth_fields
-from runtime.processes.supervisor import SupervisorCore, plan_goal
-from runtime.processes.vision_node import bearings_fields
+from runtime.processes.supervisor import core_for
 from sim_backend.motor_stack import MotorStackCore, TruthSample
 from sim_backend.robot_model import RobotModel
+from sim_backend.truth import truth_fields
 from vision.pipeline import BearingResult, Status
+from vision.report import bearings_fields
 
 T0_NS = 10**12
 """The simulated monotonic clock's start (any positive value: ages are differences)."""
@@ -261,8 +261,8 @@ class Twin:
         self.pipeline = wiring.beacon_pipeline(cfg)[0] if level == "pixels" else None
         # pose, supervisor, driver
         self.landmark = wiring.landmark(cfg)
-        self.supervisor = SupervisorCore(cfg)
-        self.supervisor.set_plan(plan_goal(cfg, pose=goal))
+        self.supervisor = core_for(cfg)
+        self.supervisor.set_plan(self.supervisor.plan_goal(pose=goal))
         self.driver = GaitDriverCore(wiring.gait_driver_config(cfg), self.t_s)
         # the wires, with the subscriptions' max ages (runtime/keys.py); recorded under their keys if asked
         rid, rec = cfg.robot.id, recorder

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import functools
 
-from drivers.camera_sources import SOURCES
+from drivers.camera_sources import SIMULATED, SOURCES
 from runtime.node import add_node_arguments, run_process
 from runtime.processes import capture
 
@@ -19,7 +19,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--source",
         default=None,
         metavar="NAME",
-        help=f"camera source, overriding [capture] source ({', '.join(sorted(SOURCES))})",
+        help=f"camera source, overriding [capture] source ({', '.join(sorted({*SOURCES, *SIMULATED}))})",
     )
     add_node_arguments(parser)
 

@@ -22,9 +22,7 @@ from drivers.camera_sources import (
     CameraReadError,
     CameraTimeoutError,
     CameraUnavailableError,
-    PoseFeed,
     SourceContext,
-    TruePose,
     open_camera,
 )
 from runtime import keys
@@ -32,6 +30,7 @@ from runtime.config import ConfigError
 from runtime.messages import SimTruth
 from runtime.node import EXIT_ERROR, EXIT_OK, Node
 from runtime.processes import wiring
+from sim_backend.sim_camera import PoseFeed, SimCamera, TruePose
 
 NAME = "capture"
 
@@ -59,9 +58,10 @@ def truth_feed(node: Node) -> PoseFeed:
 def open_source(node: Node, source: str | None) -> Camera:
     """Open the configured camera; ConfigError for a bad name or field (exit code 2)."""
     settings = wiring.capture_settings(node.config, source)
-    context = SourceContext(renderer=wiring.renderer_factory(node.config), pose_feed=lambda: truth_feed(node))
     try:
-        return open_camera(settings, context)
+        if settings.source == "sim":  # the simulator's camera, with what it needs from this process
+            return SimCamera.open(settings, wiring.renderer_factory(node.config)(), truth_feed(node))
+        return open_camera(settings, SourceContext())
     except CameraConfigError as e:
         raise ConfigError(f"--source {source}: {e}" if source is not None else f"configuration: {e}") from None
 

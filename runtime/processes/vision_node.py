@@ -16,9 +16,7 @@ gives status ``BAD_FRAME``.
 from __future__ import annotations
 
 import logging
-import math
 import time
-from typing import Any
 
 import cv2
 import numpy as np
@@ -28,43 +26,9 @@ from runtime.messages import CameraFrame
 from runtime.node import EXIT_OK, Node
 from runtime.processes import wiring
 from vision.errors import FrameError
-from vision.pipeline import BearingResult
+from vision.report import BAD_FRAME, STALE_FRAME, bearings_fields
 
 NAME = "vision"
-STALE_FRAME = "STALE_FRAME"
-BAD_FRAME = "BAD_FRAME"
-NO_BEARINGS = "NO_BEARINGS"
-
-
-def bearings_fields(result: BearingResult, frame_seq: int, capture_stamp_ns: int) -> dict[str, Any]:
-    """The Bearings payload for one pipeline result on the frame ``frame_seq`` captured at ``capture_stamp_ns``
-    (pure; the lockstep twin calls it too).
-
-    ``roll_rad`` is atan of eq. 59's slope δ (the beacon line's angle in the image), None if not computed;
-    ``centroids_px`` the chosen blobs' centroids of the beacons that have one, in beacon order;
-    ``seen_zeta`` the per-beacon bearings of the beacons found (None for the others).
-    """
-    zeta = None
-    status = result.status.value
-    if result.ok:
-        if result.zeta is not None and np.isfinite(result.zeta).all():
-            zeta = tuple(float(z) for z in result.zeta)
-        else:
-            status = NO_BEARINGS  # an OK without usable numbers must not pass as OK
-    roll = result.roll_slope
-    centroids = tuple(
-        (float(u), float(v)) for u, v in np.asarray(result.centroids_px, dtype=float) if math.isfinite(u + v)
-    )
-    seen = tuple(float(z) if math.isfinite(z) else None for z in np.asarray(result.seen_zeta, dtype=float))
-    return {
-        "status": status,
-        "zeta": zeta,
-        "seen_zeta": seen if zeta is None else zeta,
-        "roll_rad": math.atan(roll) if math.isfinite(roll) else None,
-        "centroids_px": centroids,
-        "frame_seq": frame_seq,
-        "frame_stamp_ns": capture_stamp_ns,
-    }
 
 
 def main(node: Node) -> int:

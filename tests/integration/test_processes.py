@@ -260,8 +260,8 @@ def _header(stamp_ns: int) -> dict[str, Any]:
 
 def test_pose_estimate_is_valid_only_from_fresh_ok_invertible_bearings() -> None:
     from control.camera_map import LINEAR_LANDMARK, camera_map
+    from control.pose_estimate import estimate
     from runtime.messages import Bearings, PoseEstimate
-    from runtime.processes.pose_node import estimate
 
     now = 10_000_000_000
     zeta = tuple(float(z) for z in camera_map(START, LINEAR_LANDMARK))
@@ -306,7 +306,7 @@ def test_driver_status_and_commands_map_onto_the_messages() -> None:
 
 def test_sim_truth_visibility_follows_the_camera() -> None:
     from runtime.processes import wiring
-    from runtime.processes.sim_robot import beacons_visible
+    from sim_backend.truth import beacons_visible
 
     cfg = load_config()
     camera, beacons = wiring.camera_model(cfg), wiring.beacon_points(cfg)

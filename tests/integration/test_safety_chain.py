@@ -36,12 +36,12 @@ import numpy as np
 import pytest
 
 from bench.safety import deadman_trial
+from control.supervisor_core import LANDMARK_NOT_SEEN
 from drivers import gait_protocol as gp
 from drivers.can_bus import ReceivedFrame
 from drivers.gait_driver import CAN_ERR_BUSOFF, CAN_ERR_CRTL, GaitDriverConfig
 from runtime import keys
 from runtime.config import load_config
-from runtime.processes.supervisor import LANDMARK_NOT_SEEN
 from tests.fixtures.graph import (
     FAR_GOAL,
     PROCESSES,

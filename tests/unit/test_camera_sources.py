@@ -20,10 +20,10 @@ from drivers.camera_sources import (
     CaptureSettings,
     Pacer,
     SourceContext,
-    TruePose,
     open_camera,
 )
 from drivers.iidc import ByteOrder, ColorCoding, ColorFilter, decode_frame
+from sim_backend.sim_camera import SimCamera, TruePose
 
 W, H = 64, 48
 
@@ -66,7 +66,7 @@ def settings(**kw: object) -> CaptureSettings:
 def test_unknown_source_names_the_field_and_the_known_ones() -> None:
     with pytest.raises(CameraConfigError, match=r"capture\.source: unknown camera source 'gopro'") as e:
         open_camera(settings(source="gopro"))
-    for name in ("iidc", "replay", "sim", "v4l2"):
+    for name in ("iidc", "replay", "v4l2"):
         assert name in str(e.value)
 
 
@@ -97,7 +97,7 @@ def test_iidc_without_libdc1394_names_the_debian_package(monkeypatch: pytest.Mon
 
 def test_sim_source_needs_its_process_resources() -> None:
     with pytest.raises(CameraConfigError, match="renderer and a true-pose feed"):
-        open_camera(settings(source="sim"))
+        open_camera(settings(source="sim"))  # the drivers know nothing of the simulator
 
 
 # ------------------------------------------------------------------------------------------------ pacing
@@ -202,9 +202,13 @@ def test_sim_camera_renders_the_true_pose_with_its_stamp() -> None:
     renderer = Renderer()
     poses = [TruePose(0.3, -1.8, 0.1, 0.02, -0.01, 123_456_789), None]
     clock = FakeClock()
-    ctx = SourceContext(renderer=lambda: renderer, pose_feed=lambda: lambda timeout_s: poses.pop(0),
-                        clock_ns=clock, sleep=clock.sleep)
-    cam = open_camera(settings(source="sim", width_px=640, height_px=480, pixel_noise_std=2.0), ctx)
+    ctx = SourceContext(clock_ns=clock, sleep=clock.sleep)
+    cam = SimCamera.open(
+        settings(source="sim", width_px=640, height_px=480, pixel_noise_std=2.0),
+        renderer,
+        lambda timeout_s: poses.pop(0),
+        ctx,
+    )
     frame = cam.read()
     assert frame.stamp_ns == 123_456_789 and frame.seq == 0
     expected = renderer.render((0.3, -1.8, 0.1), Disturbance(roll_rad=-0.01, pitch_rad=0.02, noise_sigma=2.0), seed=0)
@@ -218,9 +222,8 @@ def test_sim_camera_renders_the_true_pose_with_its_stamp() -> None:
 def test_sim_camera_size_must_match_the_configured_size() -> None:
     from sim_backend.render import Renderer
 
-    ctx = SourceContext(renderer=Renderer, pose_feed=lambda: lambda timeout_s: None)
     with pytest.raises(CameraConfigError, match=r"camera\.width_px×height_px 64×48"):
-        open_camera(settings(source="sim"), ctx)
+        SimCamera.open(settings(source="sim"), Renderer(), lambda timeout_s: None)
 
 
 def test_v4l2_stamp_choice() -> None:

@@ -8,7 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from control import supervisor_core as sc
 from control.camera_map import camera_map
+from control.goal import GoalRefusedError, snapshot_bearings
 from control.supervisor import Decision, State
 from runtime.config import load_config
 from runtime.messages import Bearings, ControllerState, GaitCommand, Goal, GoalReply, PoseEstimate, encode
@@ -80,7 +82,7 @@ def test_params_follow_the_configuration() -> None:
 @pytest.mark.parametrize("name", ["sigma1", "sigma2", "sigma3"])
 def test_each_sigma_heuristic_can_be_chosen(name: str) -> None:
     cfg = load_config(None, [f"supervisor.sigma={name}"])
-    plan = sup.plan_goal(cfg, pose=GOAL)
+    plan = sup.plan_for(cfg, pose=GOAL)
     q = np.array([[0.3, -2.8, 0.1]])
     _, grad, ok = plan.nav.evaluate(q)
     assert ok[0]
@@ -91,7 +93,7 @@ def test_each_sigma_heuristic_can_be_chosen(name: str) -> None:
 
 
 def test_pose_goal_gives_its_bearings() -> None:
-    plan = sup.plan_goal(CFG, pose=GOAL)
+    plan = sup.plan_for(CFG, pose=GOAL)
     assert plan.kind == "pose"
     assert plan.pose == GOAL
     expected = camera_map(np.array(GOAL), sup.landmark_from_config(CFG))
@@ -101,7 +103,7 @@ def test_pose_goal_gives_its_bearings() -> None:
 
 def test_snapshot_goal_recovers_the_pose_it_was_taken_at() -> None:
     zeta = camera_map(np.array([0.2, -2.0, 0.1]), sup.landmark_from_config(CFG))
-    plan = sup.plan_goal(CFG, zeta_goal=tuple(zeta))
+    plan = sup.plan_for(CFG, zeta_goal=tuple(zeta))
     assert plan.kind == "snapshot"
     assert np.allclose(plan.pose, [0.2, -2.0, 0.1], atol=1e-9)
 
@@ -115,8 +117,8 @@ def test_snapshot_goal_recovers_the_pose_it_was_taken_at() -> None:
     ],
 )
 def test_unreachable_goals_are_refused_with_the_reason(pose: tuple[float, float, float], words: str) -> None:
-    with pytest.raises(sup.GoalRefusedError, match=words):
-        sup.plan_goal(CFG, pose=pose)
+    with pytest.raises(GoalRefusedError, match=words):
+        sup.plan_for(CFG, pose=pose)
 
 
 def test_snapshot_uses_the_median_of_recent_ok_bearings_only() -> None:
@@ -128,13 +130,13 @@ def test_snapshot_uses_the_median_of_recent_ok_bearings_only() -> None:
         bearings_msg(None, now - 10**7, 3),  # not OK: ignored
         bearings_msg((0.1, 0.1, 0.1), now - 10**9, 4),  # too old: ignored
     ]
-    assert sup.snapshot_bearings(history, now) == pytest.approx((1.85, 1.55, 1.25))
-    with pytest.raises(sup.GoalRefusedError, match="no OK bearings"):
-        sup.snapshot_bearings(history[3:], now)
+    assert snapshot_bearings(history, now) == pytest.approx((1.85, 1.55, 1.25))
+    with pytest.raises(GoalRefusedError, match="no OK bearings"):
+        snapshot_bearings(history[3:], now)
 
 
 def test_core_goal_requests_reply_and_a_refusal_keeps_the_old_goal() -> None:
-    core = sup.SupervisorCore(CFG)
+    core = sup.core_for(CFG)
     ok = core.request_goal(goal_msg(GOAL), T0)
     assert ok["accepted"] and ok["pose"] == GOAL
     GoalReply(**header(), **ok)  # a valid reply message
@@ -147,7 +149,7 @@ def test_core_goal_requests_reply_and_a_refusal_keeps_the_old_goal() -> None:
 
 
 def test_snapshot_request_through_the_core() -> None:
-    core = sup.SupervisorCore(CFG)
+    core = sup.core_for(CFG)
     refused = core.request_goal(goal_msg(None), T0)
     assert not refused["accepted"] and "no OK bearings" in refused["reason"]
     zeta = tuple(camera_map(np.array([0.1, -2.2, 0.05]), sup.landmark_from_config(CFG)))
@@ -161,7 +163,7 @@ def test_snapshot_request_through_the_core() -> None:
 
 
 def test_observation_from_a_fresh_valid_pose() -> None:
-    obs = sup.observation(pose_msg((0.3, -2.8, 0.1), T0), T0 + 10**7, MAX_AGE_S, 1.6)
+    obs = sc.observation(pose_msg((0.3, -2.8, 0.1), T0), T0 + 10**7, MAX_AGE_S, 1.6)
     assert obs.fresh and obs.visible and obs.q == (0.3, -2.8, 0.1)
     assert obs.t_s == pytest.approx((T0 + 10**7) / 1e9)
     assert obs.mean_bearing_rad == 1.6
@@ -169,16 +171,16 @@ def test_observation_from_a_fresh_valid_pose() -> None:
 
 def test_stale_missing_or_invalid_input_is_not_fresh() -> None:
     late = T0 + int((MAX_AGE_S + 0.01) * 1e9)
-    assert not sup.observation(pose_msg((0.3, -2.8, 0.1), T0), late, MAX_AGE_S).fresh  # old frame behind it
-    assert not sup.observation(None, T0, MAX_AGE_S).fresh
+    assert not sc.observation(pose_msg((0.3, -2.8, 0.1), T0), late, MAX_AGE_S).fresh  # old frame behind it
+    assert not sc.observation(None, T0, MAX_AGE_S).fresh
     for status in ("STALE_BEARINGS", "STALE_FRAME", "SOMETHING_NEW"):
-        obs = sup.observation(pose_msg(None, T0, status=status), T0, MAX_AGE_S)
+        obs = sc.observation(pose_msg(None, T0, status=status), T0, MAX_AGE_S)
         assert not obs.fresh and obs.q is None, status
 
 
 def test_landmark_statuses_mean_fresh_but_not_visible() -> None:
     for status in ("MISSING_BEACON", "AT_IMAGE_EDGE", "NOT_INVERTIBLE", "OUT_OF_ORDER"):
-        obs = sup.observation(pose_msg(None, T0, status=status), T0, MAX_AGE_S)
+        obs = sc.observation(pose_msg(None, T0, status=status), T0, MAX_AGE_S)
         assert obs.fresh and not obs.visible and obs.q is None, status
 
 
@@ -194,7 +196,7 @@ def test_the_age_is_that_of_the_frame_behind_the_pose() -> None:
         bearings_stamp_ns=T0 + 10**9,
         frame_stamp_ns=T0,
     )
-    assert not sup.observation(fresh_pose_old_frame, T0 + 10**9, MAX_AGE_S).fresh
+    assert not sc.observation(fresh_pose_old_frame, T0 + 10**9, MAX_AGE_S).fresh
 
 
 # -- Decision → GaitCommand
@@ -209,7 +211,7 @@ def decision(stop: bool, forward: float, turn: float) -> Decision:
     [(0.3, 3, 0.3), (0.21, 2, 0.2), (0.14, 1, 0.1), (0.02, 1, 0.1), (-0.2, -2, -0.2), (0.0, 0, 0.0)],
 )
 def test_forward_speed_snaps_to_a_gait_level_and_never_to_stand(forward: float, level: int, mps: float) -> None:
-    fields = sup.gait_command_fields(decision(False, forward, 0.1), CFG.gait, T0)
+    fields = sc.gait_command_fields(decision(False, forward, 0.1), sup.gait_levels(CFG.gait), T0)
     assert fields["speed_level"] == level and fields["forward_mps"] == pytest.approx(mps)
     assert fields["frame_stamp_ns"] == T0
     encode(GaitCommand(**header(), **fields))  # passes the message's own cross-field checks
@@ -217,23 +219,23 @@ def test_forward_speed_snaps_to_a_gait_level_and_never_to_stand(forward: float, 
 
 def test_backwards_requests_stand_when_reverse_is_not_allowed() -> None:
     cfg = load_config(None, ["gait.allow_reverse=false"])
-    fields = sup.gait_command_fields(decision(False, -0.3, 0.2), cfg.gait, None)
+    fields = sc.gait_command_fields(decision(False, -0.3, 0.2), sup.gait_levels(cfg.gait), None)
     assert fields["speed_level"] == 0 and fields["forward_mps"] == 0.0 and fields["turn_radps"] == 0.2
     assert not fields["stop"]
 
 
 def test_stop_and_turn_clamping() -> None:
-    stop = sup.gait_command_fields(decision(True, 0.0, 0.0), CFG.gait, None)
+    stop = sc.gait_command_fields(decision(True, 0.0, 0.0), sup.gait_levels(CFG.gait), None)
     assert stop == {"speed_level": 0, "forward_mps": 0.0, "turn_radps": 0.0, "stop": True, "frame_stamp_ns": None}
     encode(GaitCommand(**header(), **stop))
-    fast = sup.gait_command_fields(decision(False, 0.1, -5.0), CFG.gait, None)
+    fast = sc.gait_command_fields(decision(False, 0.1, -5.0), sup.gait_levels(CFG.gait), None)
     assert fast["turn_radps"] == -CFG.gait.max_turn_radps
 
 
 # -- the core's steps
 
 
-def run_until(core: sup.SupervisorCore, q: tuple[float, float, float], t_ns: int, steps: int) -> sup.Step:
+def run_until(core: sc.SupervisorCore, q: tuple[float, float, float], t_ns: int, steps: int) -> sc.Step:
     step = core.step(pose_msg(q, t_ns), t_ns)
     for k in range(1, steps):
         t = t_ns + k * 33_000_000
@@ -242,14 +244,14 @@ def run_until(core: sup.SupervisorCore, q: tuple[float, float, float], t_ns: int
 
 
 def test_no_goal_is_idle_and_stops() -> None:
-    core = sup.SupervisorCore(CFG)
+    core = sup.core_for(CFG)
     step = core.step(pose_msg((0.3, -2.8, 0.0), T0), T0)
     assert step.state["mode"] == "idle" and step.command["stop"]
 
 
 def test_stale_pose_holds_with_a_stop_command_then_resumes() -> None:
-    core = sup.SupervisorCore(CFG)
-    core.set_plan(sup.plan_goal(CFG, pose=GOAL))
+    core = sup.core_for(CFG)
+    core.set_plan(sup.plan_for(CFG, pose=GOAL))
     moving = core.step(pose_msg((0.3, -2.8, 0.0), T0), T0 + 10**6)
     assert moving.state["mode"] == "f2" and not moving.command["stop"]
     assert moving.command["frame_stamp_ns"] == T0 and moving.state["frame_stamp_ns"] == T0
@@ -265,8 +267,8 @@ def test_stale_pose_holds_with_a_stop_command_then_resumes() -> None:
 
 
 def test_a_pose_outside_q_leads_to_the_rotation_not_a_standstill() -> None:
-    core = sup.SupervisorCore(CFG)
-    core.set_plan(sup.plan_goal(CFG, pose=GOAL))
+    core = sup.core_for(CFG)
+    core.set_plan(sup.plan_for(CFG, pose=GOAL))
     core.add_bearings(bearings_msg((2.05, 1.80, 1.60), T0))  # beacons last seen on the left
     q = (0.106, -1.19, -0.034)  # in the lens's view, just outside the navigation function's Q
     first = run_until(core, q, T0, 1)
@@ -278,8 +280,8 @@ def test_a_pose_outside_q_leads_to_the_rotation_not_a_standstill() -> None:
 
 
 def test_switches_count_f2_f1_changes_and_a_new_goal_restarts_on_f2() -> None:
-    core = sup.SupervisorCore(CFG)
-    core.set_plan(sup.plan_goal(CFG, pose=GOAL))
+    core = sup.core_for(CFG)
+    core.set_plan(sup.plan_for(CFG, pose=GOAL))
     dt = 1 / 30
     q = np.array([0.0, -2.8, 0.0])
     modes = []
@@ -295,7 +297,7 @@ def test_switches_count_f2_f1_changes_and_a_new_goal_restarts_on_f2() -> None:
     changes = sum(1 for a, b in itertools.pairwise(modes) if {a, b} == {"f1", "f2"})
     assert core.switches == changes >= 1
     assert np.hypot(q[0] - GOAL[0], q[1] - GOAL[1]) < 0.05
-    core.set_plan(sup.plan_goal(CFG, pose=(0.2, -1.8, 0.0)))
+    core.set_plan(sup.plan_for(CFG, pose=(0.2, -1.8, 0.0)))
     again = core.step(pose_msg(tuple(q), T0 + 10**11), T0 + 10**11 + 1)  # type: ignore[arg-type]
     assert again.state["mode"] == "f2" and again.state["goal"] == (0.2, -1.8, 0.0)
 
@@ -310,17 +312,17 @@ def partial_bearings(seen: tuple[float | None, float | None, float | None], fram
 
 def test_observation_carries_the_per_beacon_bearings_of_a_fresh_frame() -> None:
     b = partial_bearings((1.9, None, None), T0)
-    obs = sup.observation(pose_msg(None, T0, status="MISSING_BEACON"), T0 + 10**7, MAX_AGE_S, None, b)
+    obs = sc.observation(pose_msg(None, T0, status="MISSING_BEACON"), T0 + 10**7, MAX_AGE_S, None, b)
     assert obs.fresh and not obs.visible and obs.seen == (1.9, None, None)
-    old = sup.observation(pose_msg(None, T0, status="MISSING_BEACON"), T0 + 10**9, MAX_AGE_S, None, b)
+    old = sc.observation(pose_msg(None, T0, status="MISSING_BEACON"), T0 + 10**9, MAX_AGE_S, None, b)
     assert old.seen is None  # an old frame says nothing about where the beacons are now
 
 
 def test_one_beacon_seen_on_the_left_edge_turns_right_towards_the_others() -> None:
     """(−1, −3, 0.3): only b1 in the image; b2 and b3 lie to its right. The search turns right (it used to
     default to a left turn of 5.3 rad)."""
-    core = sup.SupervisorCore(CFG)
-    core.set_plan(sup.plan_goal(CFG, pose=GOAL))
+    core = sup.core_for(CFG)
+    core.set_plan(sup.plan_for(CFG, pose=GOAL))
     step = None
     for k in range(30):
         t = T0 + int(k / 30 * 1e9)
@@ -334,8 +336,8 @@ def test_one_beacon_seen_on_the_left_edge_turns_right_towards_the_others() -> No
 
 
 def test_a_visible_pose_beyond_the_range_barrier_walks_forwards_not_spins() -> None:
-    core = sup.SupervisorCore(CFG)
-    core.set_plan(sup.plan_goal(CFG, pose=GOAL))
+    core = sup.core_for(CFG)
+    core.set_plan(sup.plan_for(CFG, pose=GOAL))
     q = (0.0, -4.3, 0.0)
     z = tuple(float(v) for v in camera_map(np.asarray(q), sup.landmark_from_config(CFG)))
     step = None

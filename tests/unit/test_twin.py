@@ -94,9 +94,9 @@ def test_uniform_q_starts_are_inside_q_and_reproducible() -> None:
     spec = StackSpec(runs=20, seed=4)
     a, b = plan_starts(spec, CFG), plan_starts(spec, CFG)
     assert a == b and len(a) == 20
-    from runtime.processes.supervisor import plan_goal
+    from runtime.processes.supervisor import plan_for
 
-    nav = plan_goal(CFG, pose=tuple(CFG.supervisor.goal)).nav
+    nav = plan_for(CFG, pose=tuple(CFG.supervisor.goal)).nav
     assert nav.inside(np.asarray(a)).all()
 
 

@@ -1,0 +1,288 @@
+"""The supervisor's core: goals, the recent bearings, the §IV-A.4 state machine, and what each step publishes.
+
+No I/O and no middleware: the supervisor process (``runtime.processes.supervisor``) feeds it from Zenoh, the
+lockstep twin (``runtime.twin``) from its scheduler, replay (``runtime.replay``) from a recording — the same
+object, so there is one implementation of every decision. Its inputs are read structurally (:class:`PoseLike`,
+:class:`BearingsLike`: the fields of ``runtime.messages.PoseEstimate`` and ``Bearings``); its outputs are the
+field dicts of ``ControllerState`` and ``GaitCommand``.
+
+Times are monotonic nanoseconds given by the caller.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from control.gait_levels import GaitLevels, quantise
+from control.goal import GoalPlan, GoalRefusedError, GoalSettings, plan_goal, snapshot_bearings
+from control.pose_estimate import NOT_INVERTIBLE
+from control.supervisor import Decision, Observation, SearchReport, State, Supervisor, SupervisorParams
+
+STATUS_OK = "OK"
+
+LANDMARK_NOT_SEEN = frozenset(
+    {
+        "TOO_DARK",
+        "MISSING_BEACON",
+        "AMBIGUOUS",
+        "MERGED",
+        "AT_IMAGE_EDGE",
+        "PARTIALLY_OCCLUDED",
+        "TILTED",
+        "NOT_COLLINEAR",
+        "OUT_OF_ORDER",
+        NOT_INVERTIBLE,
+    }
+)
+"""Statuses of an invalid pose that mean "the frame is fresh but the landmark is not usable in it" (the vision
+pipeline's statuses, and the inverse map's NOT_INVERTIBLE): the state machine's emergency (stop, then search,
+§IV-A.3). Any other invalid status (stale or missing input, an unknown reason) makes it HOLD."""
+
+
+class PoseLike(Protocol):
+    """The fields of a pose estimate the core reads (``runtime.messages.PoseEstimate``)."""
+
+    @property
+    def seq(self) -> int: ...
+    @property
+    def valid(self) -> bool: ...
+    @property
+    def status(self) -> str: ...
+    @property
+    def x_m(self) -> float | None: ...
+    @property
+    def y_m(self) -> float | None: ...
+    @property
+    def theta_rad(self) -> float | None: ...
+    @property
+    def frame_stamp_ns(self) -> int: ...
+
+
+class BearingsLike(Protocol):
+    """The fields of a bearings message the core reads (``runtime.messages.Bearings``)."""
+
+    @property
+    def seq(self) -> int: ...
+    @property
+    def status(self) -> str: ...
+    @property
+    def zeta(self) -> tuple[float, float, float] | None: ...
+    @property
+    def seen_zeta(self) -> tuple[float | None, float | None, float | None]: ...
+    @property
+    def frame_stamp_ns(self) -> int: ...
+
+
+class GoalLike(Protocol):
+    """The fields of a goal request (``runtime.messages.Goal``): ``kind`` "pose" (with ``pose``) or "snapshot"."""
+
+    @property
+    def kind(self) -> str: ...
+    @property
+    def pose(self) -> tuple[float, float, float] | None: ...
+
+
+@dataclass(frozen=True)
+class CoreSettings:
+    """Everything the core needs: the state machine's parameters, goal planning, the gaits, and the age beyond
+    which a pose (by its frame's stamp) is stale (s)."""
+
+    params: SupervisorParams
+    goal: GoalSettings
+    levels: GaitLevels
+    max_pose_age_s: float
+
+
+# ---------------------------------------------------------------------------------------------------------
+# messages → Observation, Decision → GaitCommand (pure)
+
+
+def observation(
+    pose: PoseLike | None,
+    now_ns: int,
+    max_age_s: float,
+    mean_bearing_rad: float | None = None,
+    bearings: BearingsLike | None = None,
+) -> Observation:
+    """What the state machine sees at ``now_ns`` (monotonic ns) given the newest pose estimate.
+
+    The age is that of the *frame* behind the pose (``frame_stamp_ns``): older than ``max_age_s``, missing, or
+    invalid for a reason other than the landmark (stale or missing upstream input) → not fresh (HOLD). Invalid
+    because the landmark is not usable in a fresh frame (:data:`LANDMARK_NOT_SEEN`) → fresh but not visible
+    (emergency). Valid and fresh → the pose, also outside Q (the state machine decides what that means).
+    ``bearings``: the newest bearings; its per-beacon ``seen_zeta`` becomes the observation's ``seen`` when its
+    frame is at most ``max_age_s`` old (what the search turns by).
+    """
+    t_s = now_ns / 1e9
+    seen = None
+    if bearings is not None and now_ns - bearings.frame_stamp_ns <= max_age_s * 1e9:
+        seen = bearings.zeta if bearings.zeta is not None else bearings.seen_zeta
+    if pose is None or now_ns - pose.frame_stamp_ns > max_age_s * 1e9:
+        return Observation(t_s, None, False, False, mean_bearing_rad)
+    if pose.valid:
+        q = (float(pose.x_m), float(pose.y_m), float(pose.theta_rad))  # type: ignore[arg-type]
+        return Observation(t_s, q, True, True, mean_bearing_rad, frame_t_s=pose.frame_stamp_ns / 1e9, seen=seen)
+    if pose.status in LANDMARK_NOT_SEEN:
+        return Observation(t_s, None, True, False, mean_bearing_rad, seen=seen)
+    return Observation(t_s, None, False, False, mean_bearing_rad)
+
+
+def gait_command_fields(decision: Decision, levels: GaitLevels, frame_stamp_ns: int | None) -> dict[str, Any]:
+    """The GaitCommand fields for a decision: an explicit stop, or a gait level and a clamped turn rate.
+
+    Quantised by ``control.gait_levels.quantise`` with ``never_stand`` (see there why a non-zero request never
+    rounds to stand); a backwards request stands unless the gaits allow reverse.
+    """
+    if decision.stop:
+        return {"speed_level": 0, "forward_mps": 0.0, "turn_radps": 0.0, "stop": True, "frame_stamp_ns": frame_stamp_ns}
+    q = quantise(decision.forward_mps, decision.turn_radps, levels, never_stand=True)
+    return {
+        "speed_level": q.speed_level,
+        "forward_mps": q.forward_mps,
+        "turn_radps": q.turn_radps,
+        "stop": False,
+        "frame_stamp_ns": frame_stamp_ns,
+    }
+
+
+def search_fields(decision: Decision, report: SearchReport) -> dict[str, Any]:
+    """The ControllerState fields that say what the search saw and did (texts cut to the message's limits)."""
+    return {
+        "reason": decision.reason[:256],
+        "situation": None if decision.situation is None else decision.situation.value,
+        "never_seen": report.never_seen,
+        "search_s": round(report.search_s, 3),
+        "tried": report.tried[:16],
+        "failure": None if report.failure is None else report.failure[:256],
+    }
+
+
+def mode_name(state: State) -> str:
+    """The ControllerState ``mode`` for a state: ``idle``, ``f2``, ``f1``, ``done``, ``hold``, ``emergency_stop``..."""
+    return state.value.lower()
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the core: goal + state machine + bookkeeping
+
+
+@dataclass(frozen=True)
+class Step:
+    """One control step's outputs: the ControllerState and GaitCommand fields, and the decision behind them."""
+
+    decision: Decision
+    state: dict[str, Any]
+    command: dict[str, Any]
+
+
+class SupervisorCore:
+    """The supervisor without middleware: adopts goals, keeps the recent bearings, steps the state machine.
+
+    Thread-safe: :meth:`request_goal` may run on a callback thread while :meth:`step` runs in the loop.
+    """
+
+    def __init__(self, settings: CoreSettings) -> None:
+        self.settings = settings
+        self.params = settings.params
+        self.supervisor = Supervisor(None, None, self.params)
+        self.plan: GoalPlan | None = None
+        self.switches = 0
+        self.outside_q = 0
+        self._last_moving: State | None = None
+        self._pending: GoalPlan | None = None
+        self._bearings: deque[BearingsLike] = deque(maxlen=64)
+        self._mean_bearing: float | None = None
+        self._latest_bearings: BearingsLike | None = None
+        self._bearings_seq: int | None = None
+        self._lock = threading.Lock()
+
+    # -- inputs
+
+    def add_bearings(self, bearings: BearingsLike) -> None:
+        """Remember a bearings message (for snapshots and for which side the beacons were last seen)."""
+        with self._lock:
+            self._bearings.append(bearings)
+            if self._latest_bearings is None or bearings.frame_stamp_ns >= self._latest_bearings.frame_stamp_ns:
+                self._latest_bearings = bearings
+            self._bearings_seq = bearings.seq
+            seen = [z for z in (bearings.zeta or bearings.seen_zeta) if z is not None]
+            if seen:  # partial detections count: they say on which side the landmark is
+                self._mean_bearing = float(np.mean(seen))
+
+    def plan_goal(self, *, pose: object = None, zeta_goal: object = None) -> GoalPlan:
+        """Plan a goal with this core's settings (GoalRefusedError saying why it cannot be adopted)."""
+        return plan_goal(self.settings.goal, pose=pose, zeta_goal=zeta_goal)
+
+    def request_goal(self, goal: GoalLike, now_ns: int) -> dict[str, Any]:
+        """Handle a goal request; returns the GoalReply fields. The goal takes effect at the next step."""
+        try:
+            if goal.kind == "pose":
+                plan = self.plan_goal(pose=goal.pose)
+            else:
+                with self._lock:
+                    history = list(self._bearings)
+                plan = self.plan_goal(zeta_goal=snapshot_bearings(history, now_ns, ok=STATUS_OK))
+        except GoalRefusedError as e:
+            return {"accepted": False, "reason": str(e)[:256], "pose": None, "zeta_goal": None}
+        with self._lock:
+            self._pending = plan
+        return {
+            "accepted": True,
+            "reason": f"{plan.kind} goal adopted",
+            "pose": plan.pose,
+            "zeta_goal": plan.zeta_goal,
+        }
+
+    def set_plan(self, plan: GoalPlan) -> None:
+        """Adopt a goal at the next step (as request_goal does once the goal is planned)."""
+        with self._lock:
+            self._pending = plan
+
+    # -- the control step
+
+    def step(self, pose: PoseLike | None, now_ns: int) -> Step:
+        """Advance the state machine with the newest pose (or None) at ``now_ns``; return what to publish."""
+        with self._lock:
+            pending, self._pending = self._pending, None
+            mean_bearing = self._mean_bearing
+            latest_bearings = self._latest_bearings
+            bearings_seq = self._bearings_seq
+        if pending is not None:
+            self.plan = pending
+            self.supervisor.set_goal(pending.nav, pending.sigma, now_ns / 1e9)
+            self._last_moving = None
+        obs = observation(pose, now_ns, self.settings.max_pose_age_s, mean_bearing, latest_bearings)
+        if obs.q is not None and self.plan is not None and not bool(self.plan.nav.inside([obs.q])[0]):
+            self.outside_q += 1  # the camera sees the beacons, from outside Q: the state machine searches
+        decision = self.supervisor.step(obs)
+        frame_stamp = pose.frame_stamp_ns if pose is not None else None
+        command = gait_command_fields(decision, self.settings.levels, frame_stamp)
+        self.supervisor.sent(now_ns / 1e9, command["forward_mps"], command["turn_radps"])
+        if decision.state in (State.F1, State.F2):
+            if self._last_moving is not None and decision.state != self._last_moving:
+                self.switches += 1
+            self._last_moving = decision.state
+        plan = self.plan
+        state = {
+            "mode": mode_name(decision.state),
+            "phi": decision.phi,
+            "xi": decision.xi,
+            "sigma": decision.sigma,
+            "u_forward_mps": command["forward_mps"],
+            "u_turn_radps": command["turn_radps"],
+            "goal": plan.pose if plan is not None else None,
+            "zeta_goal": plan.zeta_goal if plan is not None else None,
+            "switches": self.switches,
+            "pose_seq": pose.seq if pose is not None else None,
+            "frame_stamp_ns": frame_stamp,
+            **search_fields(decision, self.supervisor.search_report()),
+            "step_ns": now_ns,
+            "bearings_seq": bearings_seq,
+        }
+        return Step(decision, state, command)
+
