@@ -1,6 +1,6 @@
 """The safety chain's stop latency after the supervisor dies: ``python -m bench.safety [--trials N]``.
 
-A closed-loop simulated run (tests/fixtures/graph.py: router, sim-robot, capture --source sim, vision, pose,
+A closed-loop simulated run (runtime/harness/graph.py: router, sim-robot, capture --source sim, vision, pose,
 supervisor, driver as separate processes; CAN on udp_multicast inside a private network namespace, or vcan0).
 Each trial waits until the robot walks under control, then kills the supervisor (SIGKILL) or hangs it
 (SIGSTOP), and measures on the CAN bus (a sniffer's ``time.monotonic()`` arrival stamps) and in the simulated
@@ -32,15 +32,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from drivers import gait_protocol as gp
-from tests.fixtures.graph import (
-    Graph,
-    GraphError,
-    GraphSpec,
-    is_gait_cmd,
-    is_stop,
-    is_walk_cmd,
-    motor_state,
-)
+from runtime.harness.graph import Graph, GraphError, GraphSpec, is_gait_cmd, is_stop, is_walk_cmd, motor_state
 
 
 @dataclass(frozen=True)
@@ -161,7 +153,7 @@ def print_table(fault: str, trials: list[DeadmanTrial], deadman_s: float) -> Non
 
 def run_bench(trials: int, faults: list[str], deadman_s: float | None, workdir: Path) -> dict[str, object]:
     from runtime import netns
-    from tests.fixtures.can_bus import free_udp_port
+    from runtime.launcher import free_udp_port
 
     can = netns.can_test_bus_config(port=free_udp_port())
     overrides = () if deadman_s is None else (f"driver.deadman_timeout_s={deadman_s}",)

@@ -39,6 +39,8 @@ class BearingsLike(Protocol):
     def zeta(self) -> tuple[float, float, float] | None: ...
     @property
     def frame_stamp_ns(self) -> int: ...
+    @property
+    def replayed(self) -> bool: ...
 
 
 def invalid(status: str, bearings: BearingsLike | None) -> dict[str, Any]:
@@ -49,6 +51,7 @@ def invalid(status: str, bearings: BearingsLike | None) -> dict[str, Any]:
         "bearings_seq": bearings.seq if bearings else 0,
         "bearings_stamp_ns": bearings.stamp_ns if bearings else 0,
         "frame_stamp_ns": bearings.frame_stamp_ns if bearings else 0,
+        "replayed": bearings.replayed if bearings else False,
     }
 
 
@@ -73,4 +76,5 @@ def estimate(bearings: BearingsLike, landmark: Landmark, now_ns: int, max_age_s:
         "bearings_seq": bearings.seq,
         "bearings_stamp_ns": bearings.stamp_ns,
         "frame_stamp_ns": bearings.frame_stamp_ns,
+        "replayed": bearings.replayed,
     }

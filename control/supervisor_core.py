@@ -61,6 +61,8 @@ class PoseLike(Protocol):
     def theta_rad(self) -> float | None: ...
     @property
     def frame_stamp_ns(self) -> int: ...
+    @property
+    def replayed(self) -> bool: ...
 
 
 class BearingsLike(Protocol):
@@ -262,6 +264,7 @@ class SupervisorCore:
         decision = self.supervisor.step(obs)
         frame_stamp = pose.frame_stamp_ns if pose is not None else None
         command = gait_command_fields(decision, self.settings.levels, frame_stamp)
+        command["replayed"] = bool(pose.replayed) if pose is not None else False  # the driver decides on it
         self.supervisor.sent(now_ns / 1e9, command["forward_mps"], command["turn_radps"])
         if decision.state in (State.F1, State.F2):
             if self._last_moving is not None and decision.state != self._last_moving:

@@ -73,11 +73,14 @@ class CameraEndOfStreamError(CameraError):
 @dataclass(frozen=True, eq=False)
 class Frame:
     """One image: ``image`` (H, W, 3) uint8 BGR, ``stamp_ns`` capture time (time.monotonic_ns clock),
-    ``seq`` the source's frame counter (+1 per frame it produced; a jump means frames were lost)."""
+    ``seq`` the source's frame counter (+1 per frame it produced; a jump means frames were lost),
+    ``replayed`` true for a frame that was not captured now (a recording played back): everything computed
+    from it is marked replayed, and the gait driver refuses replayed commands on a real bus."""
 
     image: np.ndarray
     stamp_ns: int
     seq: int
+    replayed: bool = False
 
     @property
     def width(self) -> int:
@@ -416,7 +419,7 @@ class ReplayCamera(Camera):
         self._pacer.wait()
         image, what = self._next_image()
         check_size(image, self._settings, what)
-        frame = Frame(np.ascontiguousarray(image), self._clock(), self._seq)
+        frame = Frame(np.ascontiguousarray(image), self._clock(), self._seq, replayed=True)
         self._seq += 1
         return frame
 

@@ -97,6 +97,9 @@ class GaitDriverConfig:
         the link proves itself).
     recv_fault_hold_s: RECV_FAILED stays active this long after the last receive error.
     send_timeout_s: timeout given to the bus's send.
+    accept_replayed: take commands marked replayed (decided on a recording played back). Only for the
+        simulated backend (the runtime sets it from the bus: runtime.processes.wiring.simulated_bus); on a
+        robot they are refused (``commands_rejected.replayed``) and the deadman stops it.
     """
 
     gait_speeds_mps: tuple[float, ...] = gp.DEFAULT_GAIT_SPEEDS_MPS
@@ -118,6 +121,7 @@ class GaitDriverConfig:
     send_fault_hold_s: float = 0.2
     recv_fault_hold_s: float = 0.2
     send_timeout_s: float = 0.005
+    accept_replayed: bool = False
     source: str = "driver config"
 
     def __post_init__(self) -> None:
@@ -137,6 +141,8 @@ class GaitDriverConfig:
             )
         if not isinstance(self.allow_reverse, bool):
             raise DriverConfigError(f"{where}: field 'allow_reverse' must be true or false")
+        if not isinstance(self.accept_replayed, bool):
+            raise DriverConfigError(f"{where}: field 'accept_replayed' must be true or false")
         if not isinstance(self.use_source_stamp, bool):
             raise DriverConfigError(f"{where}: field 'use_source_stamp' must be true or false")
         positive = (
@@ -198,7 +204,8 @@ class GaitCommandInput:
 
     forward_mps: forward speed along body +y (m/s); turn_radps: yaw rate, counter-clockwise (rad/s);
     stop: stand still (STOP on the bus); seq: the source's sequence number (increasing);
-    stamp_s: the source's monotonic time of the command (s).
+    stamp_s: the source's monotonic time of the command (s); replayed: decided on replayed data (a recording
+    played back), refused unless the configuration says the bus is the simulated backend.
     """
 
     forward_mps: float
@@ -206,6 +213,7 @@ class GaitCommandInput:
     stop: bool
     seq: int
     stamp_s: float
+    replayed: bool = False
 
 
 class CommandRejection(StrEnum):
@@ -214,6 +222,7 @@ class CommandRejection(StrEnum):
     STALE = "stale"
     FUTURE = "future"
     OUT_OF_ORDER = "out_of_order"
+    REPLAYED = "replayed"  # decided on replayed data, and this bus is not the simulated backend
 
 
 @dataclass(frozen=True)
@@ -393,6 +402,7 @@ class GaitDriverCore:
         numbers = (cmd.forward_mps, cmd.turn_radps, cmd.stamp_s)
         if (
             not isinstance(cmd.stop, bool)
+            or not isinstance(cmd.replayed, bool)
             or isinstance(cmd.seq, bool)
             or not isinstance(cmd.seq, int)
             or any(isinstance(v, bool) or not isinstance(v, int | float) for v in numbers)
@@ -400,6 +410,8 @@ class GaitDriverCore:
             return CommandRejection.BAD_TYPE
         if not all(math.isfinite(v) for v in numbers):
             return CommandRejection.NON_FINITE
+        if cmd.replayed and not self.config.accept_replayed:
+            return CommandRejection.REPLAYED  # a replay must never drive a real robot: the deadman stops it
         if self.config.use_source_stamp:
             if cmd.stamp_s > now + self.config.future_tolerance_s:
                 return CommandRejection.FUTURE

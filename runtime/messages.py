@@ -108,6 +108,9 @@ class CameraFrame(Message, frozen=True, kw_only=True):
     capture_stamp_ns: U64
     """Monotonic time (ns) at which the frame was exposed (capture) or rendered (simulated camera)."""
     data: bytes
+    replayed: bool = False
+    """A recording played back (``capture --source replay``), not a capture of now: everything computed from
+    it is marked replayed, and the gait driver refuses replayed commands unless its bus is simulated."""
 
     def check(self) -> str | None:
         expected = self.width * self.height * 3
@@ -135,6 +138,8 @@ class Bearings(Message, frozen=True, kw_only=True):
     frame_seq: U64
     frame_stamp_ns: U64
     """``capture_stamp_ns`` of the source frame (for latency tracing and staleness)."""
+    replayed: bool = False
+    """Computed from a replayed frame (:attr:`CameraFrame.replayed`)."""
 
     def check(self) -> str | None:
         if (self.status == STATUS_OK) != (self.zeta is not None):
@@ -155,6 +160,8 @@ class PoseEstimate(Message, frozen=True, kw_only=True):
     bearings_seq: U64
     bearings_stamp_ns: U64
     frame_stamp_ns: U64
+    replayed: bool = False
+    """Computed from replayed bearings (:attr:`Bearings.replayed`)."""
 
     def check(self) -> str | None:
         present = [v is not None for v in (self.x_m, self.y_m, self.theta_rad)]
@@ -220,6 +227,9 @@ class GaitCommand(Message, frozen=True, kw_only=True):
     turn_radps: Annotated[float, Meta(ge=-10.0, le=10.0)]
     stop: bool = False
     frame_stamp_ns: U64 | None = None
+    replayed: bool = False
+    """Decided on a replayed pose (:attr:`PoseEstimate.replayed`): the driver refuses it unless its bus is the
+    simulated backend, so a replay can never drive a real robot."""
 
     def check(self) -> str | None:
         if self.stop and (self.speed_level != 0 or self.forward_mps != 0.0 or self.turn_radps != 0.0):

@@ -17,13 +17,16 @@ BAD_FRAME = "BAD_FRAME"  # a frame of the wrong format
 NO_BEARINGS = "NO_BEARINGS"  # the pipeline said OK without usable numbers: must not pass as OK
 
 
-def bearings_fields(result: BearingResult, frame_seq: int, capture_stamp_ns: int) -> dict[str, Any]:
+def bearings_fields(
+    result: BearingResult, frame_seq: int, capture_stamp_ns: int, *, replayed: bool = False
+) -> dict[str, Any]:
     """The Bearings payload for one pipeline result on the frame ``frame_seq`` captured at ``capture_stamp_ns``
     (pure).
 
     ``roll_rad`` is atan of eq. 59's slope δ (the beacon line's angle in the image), None if not computed;
     ``centroids_px`` the chosen blobs' centroids of the beacons that have one, in beacon order;
-    ``seen_zeta`` the per-beacon bearings of the beacons found (None for the others).
+    ``seen_zeta`` the per-beacon bearings of the beacons found (None for the others); ``replayed``: the frame
+    was a recording played back (the mark travels on to the pose and the gait command).
     """
     zeta = None
     status = result.status.value
@@ -45,4 +48,5 @@ def bearings_fields(result: BearingResult, frame_seq: int, capture_stamp_ns: int
         "centroids_px": centroids,
         "frame_seq": frame_seq,
         "frame_stamp_ns": capture_stamp_ns,
+        "replayed": replayed,
     }

@@ -103,6 +103,7 @@ def main(node: Node, source: str | None = None) -> int:
                 height=frame.height,
                 capture_stamp_ns=frame.stamp_ns,
                 data=frame.image.tobytes(),
+                replayed=frame.replayed,
             )
             node.heartbeat(healthy=True, status=f"frame {frame.seq}")
     return EXIT_OK

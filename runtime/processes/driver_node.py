@@ -18,6 +18,7 @@ The CAN loop runs in its own thread; the main thread feeds it commands and repor
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Mapping
@@ -42,6 +43,7 @@ def command_input(msg: GaitCommand) -> GaitCommandInput:
         stop=msg.stop,
         seq=msg.seq,
         stamp_s=msg.stamp_ns / 1e9,
+        replayed=msg.replayed,
     )
 
 
@@ -111,6 +113,11 @@ def main(node: Node) -> int:
         while node.running:
             msg: GaitCommand | None = commands.recv(timeout_s=0.05)
             if msg is not None:
+                if msg.replayed and not core_config.accept_replayed:
+                    node.log.every(
+                        5.0, "replayed", logging.WARNING, "replayed command refused",
+                        detail=f"{link.description} is not the simulated backend: a replay never drives a robot",
+                    )  # fmt: skip
                 loop.submit(command_input(msg))
             status = loop.latest_status()
             alive = worker.is_alive() and status is not None and time.monotonic() - status.stamp_s < stale_after_s

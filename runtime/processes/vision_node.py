@@ -61,6 +61,7 @@ def main(node: Node) -> int:
                 status=STALE_FRAME,
                 frame_seq=last.seq if last else 0,
                 frame_stamp_ns=last.capture_stamp_ns if last else 0,
+                replayed=last.replayed if last else False,
             )
             node.heartbeat(healthy=True, status=f"no fresh camera frame for {max_age_s:g} s")
             continue
@@ -75,10 +76,12 @@ def main(node: Node) -> int:
         except FrameError as e:
             node.counters["bad_frames"] += 1
             node.log.every(1.0, "bad-frame", logging.WARNING, "frame rejected", error=str(e))
-            out.publish(status=BAD_FRAME, frame_seq=frame.seq, frame_stamp_ns=frame.capture_stamp_ns)
+            out.publish(
+                status=BAD_FRAME, frame_seq=frame.seq, frame_stamp_ns=frame.capture_stamp_ns, replayed=frame.replayed
+            )
             node.heartbeat(healthy=True, status=str(e)[:200])
             continue
-        out.publish(**bearings_fields(result, frame.seq, frame.capture_stamp_ns))
+        out.publish(**bearings_fields(result, frame.seq, frame.capture_stamp_ns, replayed=frame.replayed))
         node.counters[f"status.{result.status.value}"] += 1
         node.heartbeat(healthy=True, status=result.status.value)
     return EXIT_OK

@@ -198,8 +198,20 @@ def gait_driver_config(cfg: RobotConfig) -> GaitDriverConfig:
         command_rate_max_hz=d.max_command_rate_hz,
         command_refresh_hz=d.refresh_rate_hz,
         heartbeat_timeout_s=d.heartbeat_timeout_s,
+        accept_replayed=simulated_bus(can_bus_config(cfg)),
         source="[driver]/[gait]",
     )
+
+
+def simulated_bus(bus: CanBusConfig) -> bool:
+    """True when the bus can only be the simulated backend: python-can's ``virtual`` bus, a ``vcan`` channel,
+    or udp_multicast inside a private network namespace (as ``up --sim`` and the tests run it). udp_multicast
+    on a real network may carry a motor stack on ethernet, so it is not simulated."""
+    if bus.interface == "virtual":
+        return True
+    if bus.interface == "socketcan" and bus.channel.startswith("vcan"):
+        return True
+    return bus.interface == "udp_multicast" and netns.in_private_netns()
 
 
 def motor_stack_config(cfg: RobotConfig) -> MotorStackConfig:

@@ -1,6 +1,6 @@
 """Hostile input over mutual TLS with the router's access-control list on, against the running graph.
 
-The graph of tests/fixtures/graph.py (router, sim-robot on the test CAN bus, capture, vision, pose, an idle
+The graph of runtime/harness/graph.py (router, sim-robot on the test CAN bus, capture, vision, pose, an idle
 supervisor, driver — separate OS processes) runs with ``[zenoh.tls]`` and ``[zenoh.acl]`` on, every process
 presenting its own certificate from deploy/make-certs.sh (identity given per process, as each systemd unit
 does). The test's observer presents the operator certificate (it may read every key and set goals).
@@ -38,9 +38,9 @@ import pytest
 import zenoh
 
 from runtime import keys, security
+from runtime.harness.graph import PROCESSES, ROBOT, Graph, GraphError, GraphSpec, is_walk_cmd, observer_config
 from runtime.messages import Health, MessageError, Reject, decode
 from runtime.pubsub import wait_matched
-from tests.fixtures.graph import PROCESSES, ROBOT, Graph, GraphError, GraphSpec, is_walk_cmd, observer_config
 from tests.integration.test_safety_chain import _hostile_payloads
 
 pytestmark = pytest.mark.integration

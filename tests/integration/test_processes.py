@@ -32,10 +32,10 @@ from drivers.can_bus import CanBusConfig
 from runtime import keys
 from runtime.cli import main as cli_main
 from runtime.config import load_config
+from runtime.harness.graph import Recorder
 from runtime.messages import GaitCommand, encode
 from runtime.node import EXIT_CONFIG, Node
 from runtime.pubsub import wait_matched
-from tests.fixtures.graph import Recorder
 from tests.fixtures.zenoh_net import (  # noqa: F401  (fixtures)
     Child,
     client_session,

@@ -1,6 +1,6 @@
 """The safety chain, each link tested by injecting its fault during a closed-loop simulated run.
 
-One graph for the module (tests/fixtures/graph.py): router, sim-robot, capture (sim), vision, pose,
+One graph for the module (runtime/harness/graph.py): router, sim-robot, capture (sim), vision, pose,
 supervisor, driver as separate OS processes; CAN on vcan0 or udp_multicast inside the session's private
 network namespace; an independent zenoh session records sim/truth, drive/status, drive/command,
 control/state and pose/estimate, and a sniffer records every CAN frame. The driver, the motor-stack twin and
@@ -42,7 +42,7 @@ from drivers.can_bus import ReceivedFrame
 from drivers.gait_driver import CAN_ERR_BUSOFF, CAN_ERR_CRTL, GaitDriverConfig
 from runtime import keys
 from runtime.config import load_config
-from tests.fixtures.graph import (
+from runtime.harness.graph import (
     FAR_GOAL,
     PROCESSES,
     ROBOT,
@@ -53,10 +53,10 @@ from tests.fixtures.graph import (
     from_driver,
     is_stop,
     is_walk_cmd,
-    make_graph,
     motor_state,
     still,
 )
+from tests.fixtures.graph import make_graph
 
 pytestmark = pytest.mark.integration
 

@@ -43,8 +43,7 @@ import pytest
 
 from drivers.can_bus import CanBusConfig
 from runtime import keys, netns, security
-from runtime.messages import ControllerState, SimTruth
-from tests.fixtures.graph import (
+from runtime.harness.graph import (
     GOAL,
     ROBOT,
     Graph,
@@ -55,6 +54,7 @@ from tests.fixtures.graph import (
     observer_config,
     start_process,
 )
+from runtime.messages import ControllerState, SimTruth
 from tests.fixtures.zenoh_net import free_port
 
 pytestmark = pytest.mark.integration

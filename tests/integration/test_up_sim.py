@@ -37,9 +37,9 @@ import pytest
 from drivers import gait_protocol as gp
 from runtime import keys, netns
 from runtime.config import default_config
+from runtime.harness.graph import observer_config
 from runtime.messages import MessageError, decode_any
 from tests.fixtures.can_bus import BusSniffer, free_udp_port
-from tests.fixtures.graph import observer_config
 from tests.fixtures.zenoh_net import free_port
 
 pytestmark = pytest.mark.integration

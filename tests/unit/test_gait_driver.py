@@ -3,6 +3,7 @@ in-process ``virtual`` bus (also with a bus that raises on send)."""
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import itertools
 import json
@@ -250,6 +251,22 @@ def test_rejected_commands_are_counted_by_reason_and_do_not_feed_the_deadman() -
         CommandRejection.BAD_TYPE.value: 2,
     }
     assert h.of(FrameKind.STOP, after=0.1)[0].t == pytest.approx(0.10 + CFG.timeout_s)
+
+
+@pytest.mark.parametrize("accept", [False, True])
+def test_replayed_commands_never_walk_unless_the_bus_is_simulated(accept: bool) -> None:
+    """A command decided on a recording played back: refused (counted; the deadman stops the robot) unless the
+    configuration says the bus is the simulated backend."""
+    h = Harness(config=GaitDriverConfig(accept_replayed=accept))
+    commands = {t: dataclasses.replace(c, replayed=True) for t, c in stream(0.1, 0.5).items()}
+    h.run_until(0.6, commands)
+    walked = [s for s in h.of(FrameKind.GAIT_CMD) if s.frame.mode is gp.GaitMode.WALK]  # type: ignore[union-attr]
+    rejected = h.core.status(h.t).counters["commands_rejected"].get(CommandRejection.REPLAYED.value, 0)
+    if accept:
+        assert walked and rejected == 0
+    else:
+        assert not walked and rejected == len(commands)
+        assert h.of(FrameKind.STOP), "the robot is held stopped"
 
 
 def test_a_new_stream_may_restart_its_sequence_after_the_deadman() -> None:
