@@ -10,13 +10,16 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
-from control.camera_map import Landmark
+from control.camera_map import Landmark, camera_map
 from control.errors import ControlError
 from control.navigation import ThreeBeaconNavigation
+from control.shortest_path import FloatArray, LatticeSpec, ShortestPathField, navigation_bounds
 from control.sigma import DivergenceSigma, ManifoldSigma, Sigma, XiAscentSigma, destabilising_sign
 from control.stable_manifold import stable_manifold_for_navigation
 
@@ -24,6 +27,8 @@ SNAPSHOT_WINDOW_S = 0.25
 """A bearings snapshot is the per-beacon median of the OK bearings received in this window before the query."""
 
 SigmaName = Literal["sigma1", "sigma2", "sigma3"]
+ControllerName = Literal["paper", "shortest"]
+CONTROLLERS: tuple[str, ...] = ("paper", "shortest")
 
 
 class GoalRefusedError(ValueError):
@@ -42,6 +47,9 @@ class GoalSettings:
     nav_kappa: float
     sigma: SigmaName
     sigma_order: int
+    controller: ControllerName = "paper"
+    plan_margin_rad: float = 0.02
+    plan_resolution_m: float = 0.04
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,18 @@ class GoalPlan:
     zeta_goal: tuple[float, float, float]
     nav: ThreeBeaconNavigation
     sigma: Sigma
+    paths: ShortestPathField | None = None
+    """``controller = "shortest"``: the shortest visible paths to this goal inside Q shrunk by
+    ``plan_margin_rad`` (:func:`path_field`), which the supervisor tracks; None for the paper's controller."""
+
+    def path_from(self, q: tuple[float, float, float]) -> FloatArray | None:
+        """Poses (N, 3) of the planned path from ``q`` to the goal; None without paths or from where none is."""
+        if self.paths is None:
+            return None
+        try:
+            return self.paths.path(q)
+        except ControlError:  # NoPathError: outside the shrunk Q, or not connected
+            return None
 
 
 class BearingsLike(Protocol):
@@ -111,6 +131,12 @@ def plan_goal(settings: GoalSettings, *, pose: object = None, zeta_goal: object 
     except (ControlError, ValueError) as e:
         what = "pose" if pose is not None else "bearings"
         raise GoalRefusedError(f"{what} {np.round(values, 4).tolist()}: {e}") from None
+    paths = None
+    if settings.controller == "shortest":
+        try:
+            paths = path_field(settings, nav)
+        except ControlError:
+            paths = None  # a goal too near the edge of Q for the margin: the paper's controller takes it there
     q = values if pose is not None else nav.goal
     z = nav.zeta_goal
     return GoalPlan(
@@ -119,7 +145,31 @@ def plan_goal(settings: GoalSettings, *, pose: object = None, zeta_goal: object 
         (float(z[0]), float(z[1]), float(z[2])),
         nav,
         sigma,
+        paths,
     )
+
+
+def path_field(settings: GoalSettings, nav: ThreeBeaconNavigation) -> ShortestPathField:
+    """The shortest visible paths to ``nav``'s goal inside Q shrunk by ``plan_margin_rad`` (the outermost
+    beacons that far inside the field-of-view limits, ζ₁ − ζ₃ half that above the range barrier), so that a
+    tracked path keeps a margin for the pose's noise and the gaits' overshoot. Cached per goal and settings
+    (about a second to build on a 2-core machine at 4 cm): the supervisor, the twin and replay build it the same
+    way, deterministically."""
+    return _path_field(settings, tuple(float(v) for v in nav.zeta_goal))
+
+
+@lru_cache(maxsize=8)
+def _path_field(settings: GoalSettings, zeta_goal: tuple[float, float, float]) -> ShortestPathField:
+    nav = navigation_for(settings, zeta_goal)
+    m = settings.plan_margin_rad
+
+    def inside(q: FloatArray) -> NDArray[np.bool_]:
+        z = np.atleast_2d(camera_map(q, nav.landmark))
+        margin = (nav.zeta_max - z[:, 0] > m) & (z[:, 2] - nav.zeta_min > m) & (z[:, 0] - z[:, 2] - nav.zeta_d > m / 2)
+        return np.asarray(nav.inside(q), dtype=bool) & margin
+
+    spec = LatticeSpec(resolution_m=settings.plan_resolution_m)
+    return ShortestPathField(nav.goal, inside, navigation_bounds(nav), spec)
 
 
 def snapshot_bearings(

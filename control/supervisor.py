@@ -30,12 +30,14 @@ the caller's monotonic clock; the object keeps no clock of its own.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
 import numpy as np
 
 from control import fine_approach as fa
+from control import path_tracking as pt
 from control.camera_map import camera_map, inverse_camera_map
 from control.errors import ControlError
 from control.fields import escape_input, xi_parts
@@ -59,6 +61,7 @@ class State(StrEnum):
     IDLE = "IDLE"
     F2 = "F2"
     F1 = "F1"
+    TRACK = "TRACK"
     SETTLE = "SETTLE"
     FINE = "FINE"
     DONE = "DONE"
@@ -70,6 +73,8 @@ class State(StrEnum):
 
 
 MOVING = (State.F1, State.F2)
+Planner = Callable[[tuple[float, float, float]], np.ndarray | None]
+"""A path planner for the short controller: a pose → the path's poses (N, 3) to the goal, or None."""
 SEARCHING = (State.EMERGENCY_STOP, State.EMERGENCY_ROTATE, State.RECOVER)
 
 
@@ -132,6 +137,15 @@ class SupervisorParams:
     # The fine approach (control.fine_approach): within fine.radius_m of the goal, stand (SETTLE), then walk a
     # manoeuvre planned from the averaged pose; radius 0 keeps the paper's ending (f₁ down to the tolerance).
     fine: fa.FineParams = field(default_factory=lambda: fa.FineParams(radius_m=0.0))
+    # The short controller (control.path_tracking): with a planner (``set_goal(..., planner=)``), follow the
+    # shortest visible path from where Q is entered; the navigation function stays the safety certificate:
+    # the steering is clamped to the headings that keep the beacons in Q, and a command whose pose
+    # ``track_horizon_s`` ahead would leave Q, a robot off the path, or a stalled segment → f̂₂ takes over
+    # (TRACK → F2), planning again at most ``track_max_plans`` times per goal, ``track_replan_s`` apart.
+    track: pt.TrackParams = field(default_factory=pt.TrackParams)
+    track_horizon_s: float = 0.15  # about the legs' lag and one control period: the next step checks again
+    track_max_plans: int = 3
+    track_replan_s: float = 2.0
     escape_input: tuple[float, float] = (0.0, 0.2)  # u₃ = (α₁ m/s, α₂ rad/s) of eq. 39, used where f̄₂ vanishes (on W^c)
     experimental: ExperimentalParams = field(default_factory=ExperimentalParams)
 
@@ -285,6 +299,10 @@ class _Memory:
     settle_q: tuple[tuple[float, float, float], ...] = ()  # poses measured in SETTLE so far
     fine_plan: fa.Plan | None = None
     fine_attempts: int = 0
+    track_plan: pt.Plan | None = None
+    track_plans: int = 0  # paths planned for this goal
+    track_last_plan_s: float = -np.inf
+    track_note: str = ""  # why the tracking fell back, said in the next decision's reason
 
 
 def mean_pose(poses: tuple[tuple[float, float, float], ...]) -> tuple[float, float, float]:
@@ -332,6 +350,7 @@ class Supervisor:
         self.params = params
         self.nav = nav
         self.sigma = sigma
+        self.planner: Planner | None = None
         self._m = _Memory()
         self._sent: list[tuple[float, float, float]] = []  # (t_s, forward m/s, turn rad/s) actually commanded
         self._qf: tuple[float, float, float] | None = None  # filtered pose at frame time _qf_t
@@ -342,9 +361,12 @@ class Supervisor:
     def state(self) -> State:
         return self._m.state
 
-    def set_goal(self, nav: NavigationFunction, sigma: Sigma, t_s: float) -> None:
-        """A new goal: the navigation function and σ built for it; start on f̄₂ (§IV-A.4)."""
-        self.nav, self.sigma = nav, sigma
+    def set_goal(
+        self, nav: NavigationFunction, sigma: Sigma, t_s: float, planner: Planner | None = None
+    ) -> None:
+        """A new goal: the navigation function and σ built for it; start on f̄₂ (§IV-A.4). ``planner``: the
+        short controller's paths (q → poses (N, 3) to the goal, or None), tracked from where Q is entered."""
+        self.nav, self.sigma, self.planner = nav, sigma, planner
         self._m = _Memory(state=State.F2, entered_s=t_s, sigma_sign=0.0)
         self._qf = None
         self._search = _Search()
@@ -551,6 +573,53 @@ class Supervisor:
             self._go(State.RECOVER, t)
         return Decision(State.RECOVER, False, forward, turn, f"{sit.value}: {diag.detail}", situation=sit)
 
+    def _track(self, q: np.ndarray, obs: Observation, tele: dict[str, float]) -> Decision | None:
+        """The short controller: plan a path on F2 (when a planner is set), follow it on TRACK; None → the
+        paper's controller decides this step (no planner, no path from here, or the tracking fell back).
+
+        The checks use the *measured bearings* (precise: ~0.05°) rather than the pose (at a few metres its
+        estimate scatters by centimetres and degrees): the steering is clamped to the rotations that keep every
+        beacon inside Q's limits, and a command is sent only if the bearings predicted ``track_horizon_s``
+        ahead (measured + the change the motion makes at the estimated pose) stay inside Q."""
+        t = obs.t_s
+        p, m = self.params, self._m
+        qc = (float(q[0, 0]), float(q[0, 1]), float(q[0, 2]))
+        if (
+            self.planner is not None
+            and m.state == State.F2
+            and m.track_plans < p.track_max_plans
+            and t - m.track_last_plan_s >= p.track_replan_s
+        ):
+            path = self.planner(qc)
+            self._m = m = replace(m, track_plans=m.track_plans + 1, track_last_plan_s=t)
+            if path is not None and len(path) >= 2:
+                self._go(State.TRACK, t, track_plan=pt.plan(path, p.track))
+                m = self._m
+        if m.state != State.TRACK or m.track_plan is None:
+            return None
+        view = self.view_geometry()
+        seen = self._seen(obs)
+        measured = None if view is None or any(z is None for z in seen) else np.asarray(seen, dtype=float)
+        limits = None if measured is None else heading_window(tuple(measured), replace(view, margin_rad=0.0))  # type: ignore[arg-type, union-attr]
+        plan, v, w, status, why = pt.command(m.track_plan, qc, t, p.track, limits)
+        if status is pt.Status.DONE:
+            self._go(State.F1, t, track_plan=None)  # the path's end: f₁ and the fine approach finish
+            return None
+        if status is pt.Status.TRACKING:
+            ahead = predict_pose(qc, [(0.0, v, w)], 0.0, p.track_horizon_s)
+            if measured is not None and view is not None:
+                change = camera_map(np.asarray(ahead), view.landmark) - camera_map(np.asarray(qc), view.landmark)
+                inside = bool(self.nav.inside_image(measured + change)[0])  # type: ignore[union-attr]
+            else:
+                inside = bool(self.nav.inside(np.asarray(ahead)[None, :])[0])  # type: ignore[union-attr]
+            if inside:
+                self._m = replace(m, track_plan=plan)
+                return Decision(State.TRACK, False, v, w, why, **tele)
+            why = f"the bearings {p.track_horizon_s:g} s ahead would leave Q"
+        self._go(State.F2, t, track_plan=None, sigma_sign=0.0, flips=0)  # the certificate: f̂₂ takes over
+        self._m = replace(self._m, track_last_plan_s=t, track_note=why)
+        return None
+
     def _rough_pose(self, obs: Observation, view: ViewGeometry) -> tuple[float, float, float] | None:
         """A pose from the per-beacon bearings when vision gave no pose (e.g. MERGED: seen so obliquely that the
         blobs touch): the inverse camera map (eqs. 3–7) of the three seen bearings, for planning a recovery
@@ -747,7 +816,9 @@ class Supervisor:
         sig = float(self.sigma(q, g)[0])
         tele = {"phi": phi, "xi": xi, "sigma": sig}
 
-        if p.fine.enabled and m.state in MOVING and self._within(q[0], p.fine.radius_m, p.fine.max_heading_rad):
+        if p.fine.enabled and m.state in (*MOVING, State.TRACK) and self._within(
+            q[0], p.fine.radius_m, p.fine.max_heading_rad
+        ):
             self._go(State.SETTLE, t, settle_q=())
             return self._stop(State.SETTLE, "within reach of the fine approach: standing to average", **tele)
         if phi < p.epsilon or self._near_goal(q[0]):
@@ -756,6 +827,11 @@ class Supervisor:
                 return self._stop(State.SETTLE, "reached the goal neighbourhood: stopping to settle", **tele)
             self._go(State.DONE, t)
             return self._stop(State.DONE, "reached the goal neighbourhood", **tele)
+
+        tracked = self._track(q, obs, tele)
+        if tracked is not None:
+            return tracked
+        m = self._m
 
         if m.state == State.F2:
             if m.sigma_sign == 0.0:  # phase entry: fix the direction and the level to hold (at most φ*)
@@ -796,4 +872,7 @@ class Supervisor:
         cmd = discrete_speed_scaling(u, speed, max_turn)[0]
         if not np.isfinite(cmd).all():
             return self._stop(m.state, "controller produced a non-finite command", **tele)
+        if m.track_note:
+            reason = f"{reason}; the path tracking fell back: {m.track_note}"
+            self._m = replace(self._m, track_note="")
         return Decision(m.state, False, float(cmd[0]), float(cmd[1]), reason, **tele)

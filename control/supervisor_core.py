@@ -256,7 +256,8 @@ class SupervisorCore:
             bearings_seq = self._bearings_seq
         if pending is not None:
             self.plan = pending
-            self.supervisor.set_goal(pending.nav, pending.sigma, now_ns / 1e9)
+            planner = pending.path_from if pending.paths is not None else None
+            self.supervisor.set_goal(pending.nav, pending.sigma, now_ns / 1e9, planner)
             self._last_moving = None
         obs = observation(pose, now_ns, self.settings.max_pose_age_s, mean_bearing, latest_bearings)
         if obs.q is not None and self.plan is not None and not bool(self.plan.nav.inside([obs.q])[0]):

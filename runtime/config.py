@@ -296,6 +296,9 @@ class SupervisorSection(_Section, frozen=True):
     epsilon: OpenUnit
     sigma: Literal["sigma1", "sigma2", "sigma3"]
     sigma_order: Annotated[int, Meta(ge=1, le=8)]
+    controller: Literal["paper", "shortest"]
+    plan_margin_rad: Annotated[float, Meta(ge=0, le=0.3)]
+    plan_resolution_m: Annotated[float, Meta(ge=0.01, le=0.2)]
     nav_k: Annotated[int, Meta(ge=1, le=8)]
     nav_kappa: Positive
     d_max_m: Positive

@@ -373,7 +373,7 @@ class OutcomeTracker:
         after_goal = self.goal_set_ns is not None and s.stamp_ns >= self.goal_set_ns
         if after_goal:
             self.search_s, self.never_seen, self.tried = s.search_s, list(s.never_seen), list(s.tried)
-            if s.mode in ("f1", "f2"):
+            if s.mode in ("f1", "f2", "track"):
                 self.in_view = True
             if s.mode == "failed" and self.failed_ns is None:
                 self.failed_ns, self.failure = s.stamp_ns, s.failure or s.reason

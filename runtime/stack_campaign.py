@@ -4,11 +4,14 @@ Each run is :func:`runtime.twin.run_twin` — the cores of every process of ``up
 bearings-level camera, pose, the supervisor's core, the driver's core with its deadman, the motor stack, the
 robot) on a simulated clock with the graph's latencies and default disturbances — from one start of the
 chosen region (``sim_backend.starts``). Starts come from ``default_rng(seed)``; each run's disturbances from
-``SeedSequence(seed).spawn(runs)``, so the results do not depend on ``--jobs``.
+``SeedSequence(seed).spawn(runs)``, so the results do not depend on ``--jobs`` or the executor
+(``runtime.executors``: this process, a process pool, dask or Ray).
 
 Outputs in ``--out``: ``runs.jsonl`` (one line per run: start, result, the outcome ``up`` would print, wall
-time, and for starts inside Q the planar infimum of the shortest visible path, ``shortest_planar_m``, with
-``path_over_shortest`` = path length / that), ``summary.json`` and ``report.md``.
+time, for starts inside Q the planar infimum of the shortest visible path, ``shortest_planar_m``, with
+``path_over_shortest`` = path length / that, and for the first :data:`TRAJECTORIES` runs the true ``path``),
+``summary.json``, ``report.md`` and the plots ``trajectories.png``, ``ratios.png``, ``error_cdf.png``. The
+fields are documented in docs/twin.md.
 """
 
 from __future__ import annotations
@@ -19,8 +22,7 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,11 +30,14 @@ from typing import Any
 import numpy as np
 
 from runtime.config import RobotConfig, load_config
+from runtime.executors import open_executor, ordered_map
 from runtime.processes.supervisor import plan_for
 from runtime.twin import LEVELS, Disturbances, run_twin
 from sim_backend.starts import REGIONS, draw_starts, read_starts
 
 RESULTS = ("reached", "search_failed", "not_reached")
+TRAJECTORIES = 12
+"""The first this many runs keep their true path in ``runs.jsonl`` (every 10th truth sample, mm), for the plot."""
 
 
 @dataclass(frozen=True)
@@ -86,9 +91,9 @@ def _one(args: tuple[StackSpec, RobotConfig, int, tuple[float, float, float], in
     spec, cfg, index, start, seed = args
     t0 = time.perf_counter()
     run = run_twin(cfg, start, level=spec.level, seed=seed, duration_s=spec.duration_s,
-                   disturbances=spec.disturbances)  # fmt: skip
+                   disturbances=spec.disturbances, record_path=index < TRAJECTORIES)  # fmt: skip
     o = asdict(run.outcome)
-    return {
+    row: dict[str, Any] = {
         "index": index,
         "start": list(start),
         "seed": seed,
@@ -104,6 +109,9 @@ def _one(args: tuple[StackSpec, RobotConfig, int, tuple[float, float, float], in
         "rejected": run.rejected,
         "wall_s": round(time.perf_counter() - t0, 3),
     }
+    if run.path:
+        row["path"] = [[round(x, 3), round(y, 3)] for x, y, _ in run.path[::10]]
+    return row
 
 
 def shortest_paths(cfg: RobotConfig, starts: list[tuple[float, float, float]]) -> list[float | None]:
@@ -123,25 +131,15 @@ def shortest_paths(cfg: RobotConfig, starts: list[tuple[float, float, float]]) -
 
 
 def run_stack(spec: StackSpec, jobs: int = 1, progress: Callable[[int, int], None] | None = None,
-              shortest: bool = True) -> list[dict[str, Any]]:  # fmt: skip
-    """Run the campaign; rows in start order whatever ``jobs``. ``shortest``: add the shortest visible path."""
+              shortest: bool = True, executor: str | None = None) -> list[dict[str, Any]]:  # fmt: skip
+    """Run the campaign; rows in start order whatever ``jobs`` or ``executor`` (``runtime.executors``).
+    ``shortest``: add the shortest visible path."""
     cfg = spec.config()
     starts = plan_starts(spec, cfg)
     seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(spec.seed).spawn(len(starts))]
     tasks = [(spec, cfg, i, s, seeds[i]) for i, s in enumerate(starts)]  # the configuration read once
-    rows: list[dict[str, Any]] = []
-    if jobs <= 1:
-        results: Iterable[dict[str, Any]] = map(_one, tasks)
-        for row in results:
-            rows.append(row)
-            if progress:
-                progress(len(rows), len(tasks))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for row in pool.map(_one, tasks, chunksize=1):
-                rows.append(row)
-                if progress:
-                    progress(len(rows), len(tasks))
+    with open_executor(executor, jobs) as pool:
+        rows = ordered_map(pool, _one, tasks, progress)
     rows.sort(key=lambda r: r["index"])
     if shortest:
         for row, best in zip(rows, shortest_paths(cfg, starts), strict=True):
@@ -261,7 +259,77 @@ def write(rows: list[dict[str, Any]], spec: StackSpec, out: Path, command: str) 
             fh.write(json.dumps(r, ensure_ascii=False) + "\n")
     paths[1].write_text(json.dumps(summary, indent=2, ensure_ascii=False) + "\n")
     paths[2].write_text(report(summary, command, where))
-    return paths
+    return [*paths, *plots(rows, spec, out)]
+
+
+def plots(rows: list[dict[str, Any]], spec: StackSpec, out: Path) -> list[Path]:
+    """``trajectories.png`` (the kept paths over the beacons and every start), ``ratios.png`` (histograms of
+    path / shortest visible path and of the arc ratio) and ``error_cdf.png`` (final position error)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cfg = spec.config()
+    nav = plan_for(cfg, pose=tuple(float(v) for v in cfg.supervisor.goal)).nav
+    beacons = nav.landmark.beacons
+    goal = rows[0]["outcome"]["goal"] if rows else list(cfg.supervisor.goal)
+    title = f"{spec.runs} runs, {spec.level} level, starts {spec.starts}, seed {spec.seed}"
+    files: list[Path] = []
+
+    fig, ax = plt.subplots(figsize=(6.5, 5.5))
+    starts = np.array([r["start"] for r in rows], dtype=float)
+    ok = np.array([r["result"] == "reached" for r in rows])
+    ax.plot(starts[ok, 0], starts[ok, 1], ".", color="0.55", ms=3, label="starts (reached)")
+    if (~ok).any():
+        ax.plot(starts[~ok, 0], starts[~ok, 1], "rx", ms=6, label="starts (not reached)")
+    for i, r in enumerate(x for x in rows if x.get("path")):
+        p = np.asarray(r["path"], dtype=float)
+        ax.plot(p[:, 0], p[:, 1], "-", color=f"C{i % 10}", lw=1.0)
+        ax.plot(p[0, 0], p[0, 1], "^", color=f"C{i % 10}", ms=5)
+    ax.plot(beacons[:, 0], beacons[:, 1], "ko", ms=8, label="beacons")
+    ax.plot(goal[0], goal[1], "k*", ms=13, label="goal")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"true paths of the first {TRAJECTORIES} runs\n{title}", fontsize=9)
+    ax.legend(loc="lower right", fontsize=7)
+    files.append(_save(fig, out / "trajectories.png"))
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    pos = [r["path_over_shortest"] for r in rows if r.get("path_over_shortest")]
+    arc = [r["outcome"]["arc_length_ratio"] for r in rows if r["result"] == "reached"]
+    for ax, values, name in ((axes[0], pos, "path / shortest visible path"), (axes[1], arc, "arc ratio")):
+        if values:
+            ax.hist(values, bins=30, color="C0")
+        ax.set_xlabel(name)
+        ax.set_ylabel("runs")
+    axes[0].axvline(1.25, color="r", lw=0.8, label="target 1.25")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    files.append(_save(fig, out / "ratios.png"))
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    err = np.sort([100 * r["outcome"]["final_position_error_m"] for r in rows if r["result"] == "reached"])
+    if len(err):
+        ax.step(err, np.arange(1, len(err) + 1) / len(rows), where="post")
+    ax.axvline(1.0, color="r", lw=0.8, label="1 cm")
+    ax.set_xlabel("final position error (cm), reached runs")
+    ax.set_ylabel("fraction of all runs")
+    ax.set_ylim(0, 1.02)
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=9)
+    files.append(_save(fig, out / "error_cdf.png"))
+    return files
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def progress_bar(done: int, total: int) -> None:

@@ -48,6 +48,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="uniform-q (uniform over Q), box, disc (sim_backend/starts.py), or a file of 'x y theta' lines")
     g.add_argument("--duration", type=float, default=120.0, help="each run's bound in simulated seconds")
     g.add_argument("--no-disturbances", action="store_true", help="noise, drops, jitter, slip and stride off")
+    g.add_argument("--executor", default="local", metavar="NAME",
+                   help="local (default; --jobs worker processes), dask-local, dask://HOST:PORT, ray, ray://HOST:PORT "
+                        "(dask and ray: pip install 'rhex-servo[cluster]')")
     g.add_argument("--force", action="store_true", help="overwrite the outputs in --out")
     g.add_argument("--no-shortest", action="store_true",
                    help="skip the shortest-visible-path column (a lattice search of a few seconds)")
@@ -77,6 +80,7 @@ def _bar(done: int, total: int) -> None:
 
 
 def run_stack_command(args: argparse.Namespace) -> int:
+    from runtime.executors import ExecutorError
     from runtime.stack_campaign import StackSpec, progress_bar, run_stack, write
     from runtime.twin import Disturbances
 
@@ -94,7 +98,12 @@ def run_stack_command(args: argparse.Namespace) -> int:
     except (ValueError, ConfigError) as e:
         print(f"rhex-servo campaign stack: {e}", file=sys.stderr)
         return 2
-    rows = run_stack(spec, jobs=max(1, args.jobs), progress=progress_bar, shortest=not args.no_shortest)
+    try:
+        rows = run_stack(spec, jobs=max(1, args.jobs), progress=progress_bar, shortest=not args.no_shortest,
+                         executor=args.executor)  # fmt: skip
+    except ExecutorError as e:
+        print(f"rhex-servo campaign stack: {e}", file=sys.stderr)
+        return 2
     command = "rhex-servo campaign " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["campaign"] else sys.argv[1:])
     files = write(rows, spec, args.out, command)
     summary = json.loads(files[1].read_text())

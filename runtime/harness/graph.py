@@ -535,7 +535,7 @@ class Graph:
                 time.sleep(0.05)
                 continue
             goal = s.goal or self.spec.goal
-            if s.mode in ("done", "idle") or (s.mode in ("f1", "f2") and distance(t, goal) < min_distance_m):
+            if s.mode in ("done", "idle") or (s.mode in ("f1", "f2", "track") and distance(t, goal) < min_distance_m):
                 other = FAR_GOAL if goal[1] > -2.1 else GOAL
                 reply = self.set_goal(other)
                 if not reply.accepted:
@@ -547,7 +547,7 @@ class Graph:
             if fast and steady_s > 0:
                 recent = [abs(m.forward_mps) for m in self.truth.since(time.monotonic() - steady_s)]
                 fast = len(recent) >= 3 and max(recent) - min(recent) < 0.02
-            if s.mode in ("f1", "f2") and d.state == "active" and walking(t) and fast:
+            if s.mode in ("f1", "f2", "track") and d.state == "active" and walking(t) and fast:
                 return t
             time.sleep(0.02)
         raise GraphError(

@@ -31,6 +31,7 @@ from control.gait_levels import GaitLevels
 from control.goal import GoalPlan, GoalRefusedError, GoalSettings
 from control.hybrid import ExperimentalParams
 from control.navigation import ThreeBeaconNavigation
+from control.path_tracking import TrackParams
 from control.supervisor import SupervisorParams
 from control.supervisor_core import CoreSettings, SupervisorCore
 from runtime import keys
@@ -107,6 +108,11 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
             max_turn_radps=min(s.edge_turn_radps, cfg.gait.max_turn_radps),
             attempts=s.fine_attempts,
         ),
+        track=TrackParams(
+            speed_mps=max(forward_speeds(cfg.gait)),
+            slow_mps=min(forward_speeds(cfg.gait)),
+            turn_radps=min(s.edge_turn_radps, cfg.gait.max_turn_radps),
+        ),
         experimental=experimental,
     )
 
@@ -127,6 +133,9 @@ def goal_settings(cfg: RobotConfig) -> GoalSettings:
         nav_kappa=s.nav_kappa,
         sigma=s.sigma,
         sigma_order=s.sigma_order,
+        controller=s.controller,
+        plan_margin_rad=s.plan_margin_rad,
+        plan_resolution_m=s.plan_resolution_m,
     )
 
 

@@ -67,6 +67,10 @@ MODE_CODES = {
     "f1": 5,
     "done": 6,
     "settle": 7,  # the supervisor's standstill before DONE
+    "fine": 8,
+    "recover": 9,
+    "failed": 10,
+    "track": 11,  # following the shortest visible path
 }
 """``plots/mode``: the controller mode as a number (unknown modes are −1)."""
 

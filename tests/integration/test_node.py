@@ -335,7 +335,7 @@ def test_echo_prints_messages_and_rejections_as_json_lines(router, node_config, 
     assert lines[0] == {"key": "rhex/test/drive/command", "message": {
         "type": "GaitCommand", "source": "supervisor", "seq": 0, "stamp_ns": sent.stamp_ns, "epoch_ns": a.epoch_ns,
         "version": 1, "speed_level": 2, "forward_mps": 0.2, "turn_radps": -0.3, "stop": False,
-        "frame_stamp_ns": None}}
+        "frame_stamp_ns": None, "replayed": False}}
     assert lines[1]["key"] == "rhex/test/drive/command" and lines[1]["rejected"] in ("truncated", "malformed")
 
 
