@@ -12,8 +12,13 @@ those inputs, in recorded order, and compares what they produce with what was re
   estimate's own stamp as the clock (the process read its clock a few µs earlier: a verdict of STALE_BEARINGS
   right at the age limit can differ, and is then reported as a divergence).
 
-Vision is not replayed: the recording keeps one frame in 30 (``MCAP_FRAMES_POLICY``). Nothing is published:
-a replay computes and compares only, so its commands cannot reach any bus.
+* **vision** — the vision pipeline (``vision.pipeline.BeaconPipeline`` as ``wiring.beacon_pipeline`` builds it,
+  then ``vision.report.bearings_fields``) on every recorded camera frame whose Bearings is in the recording
+  (the recorder keeps one frame in 30, ``MCAP_FRAMES_POLICY``, so vision is replayed on those). Statuses and
+  integers must be equal, floats within :data:`VISION_TOLERANCE` (the largest difference is reported); on the
+  same machine and OpenCV version they are identical.
+
+Nothing is published: a replay computes and compares only, so its commands cannot reach any bus.
 
 The result per process: steps compared, whether all are identical, and the first divergence (time since the
 recording started, key, field, recorded and replayed value).
@@ -32,12 +37,15 @@ from control.goal import GoalRefusedError
 from control.pose_estimate import estimate
 from runtime import keys
 from runtime.config import RobotConfig
-from runtime.messages import Bearings, ControllerState, GaitCommand, Message, PoseEstimate
+from runtime.messages import Bearings, CameraFrame, ControllerState, GaitCommand, Message, PoseEstimate
 from runtime.processes import wiring
 from runtime.processes.supervisor import core_for
 from runtime.recording import Recording, RecordingError
 
-PROCESSES = ("supervisor", "pose")
+PROCESSES = ("supervisor", "pose", "vision")
+VISION_TOLERANCE = 1e-6
+"""Bearings (rad), roll (rad) and centroids (px) of a replayed frame may differ from the recorded ones by this
+much (another OpenCV build may round differently); everything else must be equal."""
 HEADER = frozenset({"source", "seq", "stamp_ns", "epoch_ns", "version"})
 
 
@@ -112,6 +120,7 @@ class _Collected:
         self.commands: list[GaitCommand] = []
         self.poses: list[PoseEstimate] = []
         self.bearings: dict[int, Bearings] = {}
+        self.frames: list[CameraFrame] = []
         for _key, m in messages:
             if isinstance(m, ControllerState) and m.source == "supervisor":
                 self.states.append(m)
@@ -121,6 +130,8 @@ class _Collected:
                 self.poses.append(m)
             elif isinstance(m, Bearings) and m.source == "vision":
                 self.bearings[m.seq] = m
+            elif isinstance(m, CameraFrame) and m.source == "capture":
+                self.frames.append(m)
         for seq_list in (self.states, self.commands, self.poses):
             seq_list.sort(key=lambda x: (x.epoch_ns, x.seq))
         self.pose_by_seq = {p.seq: p for p in self.poses}
@@ -207,6 +218,64 @@ def replay_pose(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str,
     return out
 
 
+def _close(a: Any, b: Any, tol: float) -> tuple[bool, float]:
+    """(equal within ``tol`` for floats, exactly otherwise; the largest float difference seen)."""
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        if len(a) != len(b):
+            return False, math.inf
+        worst = 0.0
+        for x, y in zip(a, b, strict=True):
+            ok, d = _close(x, y, tol)
+            worst = max(worst, d)
+            if not ok:
+                return False, worst
+        return True, worst
+    if isinstance(a, float) and isinstance(b, float):
+        d = abs(a - b) if math.isfinite(a) and math.isfinite(b) else (0.0 if a == b else math.inf)
+        return d <= tol, d
+    return bool(a == b), 0.0
+
+
+def replay_vision(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str,
+                  window: tuple[float, float]) -> StreamResult:  # fmt: skip
+    import numpy as np
+
+    from vision.report import bearings_fields
+
+    out = StreamResult("vision")
+    by_frame = {(b.frame_seq, b.frame_stamp_ns): b for b in c.bearings.values()}
+    pairs = [(f, by_frame.get((f.seq, f.capture_stamp_ns))) for f in c.frames]
+    pairs = [(f, b) for f, b in pairs if b is not None]
+    if not pairs:
+        out.notes.append("no camera frame whose Bearings is in the recording (frames policy 'none'?)")
+        return out
+    pipeline, _, _ = wiring.beacon_pipeline(cfg)
+    key = keys.BEARINGS.key(robot_id)
+    worst = 0.0
+    for frame, recorded in pairs:
+        t = (recorded.stamp_ns - t0_ns) / 1e9
+        if not window[0] <= t <= window[1]:
+            continue
+        image = np.frombuffer(frame.data, dtype=np.uint8).reshape(frame.height, frame.width, 3)
+        fields = bearings_fields(pipeline(image), frame.seq, frame.capture_stamp_ns, replayed=frame.replayed)
+        out.compared += 1
+        for name in recorded.__struct_fields__:
+            if name in HEADER:
+                continue
+            ok, d = _close(getattr(recorded, name), fields.get(name), VISION_TOLERANCE)
+            worst = max(worst, d) if math.isfinite(d) else worst
+            if not ok:
+                out.divergent += 1
+                if out.first is None:
+                    out.first = Divergence(round(t, 6), key, name, getattr(recorded, name), fields.get(name))
+                break
+    out.notes.append(f"largest difference in a float field: {worst:.3g} (tolerance {VISION_TOLERANCE:g})")
+    return out
+
+
+REPLAYERS = {"supervisor": replay_supervisor, "pose": replay_pose, "vision": replay_vision}
+
+
 def replay(recording: Recording, processes: Iterable[str] = PROCESSES,
            window: tuple[float, float] = (-math.inf, math.inf)) -> list[StreamResult]:  # fmt: skip
     """Replay ``processes`` of a recording; ``window``: report only steps between these times (s since start)."""
@@ -219,6 +288,5 @@ def replay(recording: Recording, processes: Iterable[str] = PROCESSES,
     collected = _Collected((m.key, m.message) for m in recording.messages())
     results = []
     for proc in processes:
-        fn = replay_supervisor if proc == "supervisor" else replay_pose
-        results.append(fn(collected, cfg, t0, cfg.robot.id, window))
+        results.append(REPLAYERS[proc](collected, cfg, t0, cfg.robot.id, window))
     return results

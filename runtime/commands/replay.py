@@ -1,4 +1,4 @@
-"""``rhex-servo replay RUN.mcap [--process supervisor|pose] [--from T] [--to T]``: see runtime/replay.py.
+"""``rhex-servo replay RUN.mcap [--process supervisor|pose|vision] [--from T] [--to T]``: see runtime/replay.py.
 
 Prints one JSON object: per process, how many outputs were compared, whether all are identical, and the first
 divergence (time since the recording started, key, field, recorded and replayed value). Exit code 0 when every

@@ -19,7 +19,7 @@ import msgspec
 import pytest
 
 from runtime import netns
-from runtime.messages import GaitCommand
+from runtime.messages import Bearings, CameraFrame, GaitCommand
 from runtime.recording import _RECORDER_FIELDS, Recorder, read_recording
 
 pytestmark = pytest.mark.integration
@@ -65,6 +65,30 @@ def test_replay_is_identical(recording: Path) -> None:
     results = {x["process"]: x for x in json.loads(r.stdout)["results"]}
     assert results["supervisor"]["identical"] and results["supervisor"]["compared"] > 200
     assert results["pose"]["identical"] and results["pose"]["compared"] > 100
+    assert results["vision"]["identical"] and results["vision"]["compared"] >= 5  # the frames kept (every 30th)
+
+
+def test_an_altered_bearing_is_found_by_replaying_vision(recording: Path, tmp_path: Path) -> None:
+    rec = read_recording(recording)
+    frames = {(m.message.seq, m.message.capture_stamp_ns) for m in rec.messages() if isinstance(m.message, CameraFrame)}
+    prov = {k: v for k, v in rec.provenance.items() if k not in _RECORDER_FIELDS}
+    prov.pop("started_unix_ns", None)
+    prov.pop("started_monotonic_ns", None)
+    altered_path = tmp_path / "altered-vision.mcap"
+    target = None
+    with Recorder(altered_path, provenance=prov, frames_policy="all") as out:
+        for m in rec.messages():
+            msg = m.message
+            if (isinstance(msg, Bearings) and target is None and msg.zeta is not None
+                    and (msg.frame_seq, msg.frame_stamp_ns) in frames):  # fmt: skip
+                z = (msg.zeta[0] + 1e-4, msg.zeta[1], msg.zeta[2])
+                msg = target = msgspec.structs.replace(msg, zeta=z, seen_zeta=z)
+            out.record(m.key, msg, log_time_ns=m.log_time_ns)
+    assert target is not None, "no OK bearings of a kept frame in the recording"
+    r = cli("replay", str(altered_path), "--process", "vision")
+    assert r.returncode == 1, r.stdout + r.stderr
+    vis = json.loads(r.stdout)["results"][0]
+    assert vis["divergent"] == 1 and vis["first_divergence"]["field"] == "zeta"
 
 
 def test_an_altered_command_is_reported_as_the_first_divergence(recording: Path, tmp_path: Path) -> None:
