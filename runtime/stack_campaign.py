@@ -36,6 +36,9 @@ from runtime.twin import LEVELS, Disturbances, run_twin
 from sim_backend.starts import REGIONS, draw_starts, read_starts
 
 RESULTS = ("reached", "search_failed", "not_reached")
+PLAUSIBLE_RANGE_FACTOR = 3.0
+"""A start of a file farther than this × ``[supervisor] d_max_m`` from the landmark is refused (a typo, or
+units of another kind): from there the beacons are a few pixels wide and the search cannot find them."""
 TRAJECTORIES = 12
 """The first this many runs keep their true path in ``runs.jsonl`` (every 10th truth sample, mm), for the plot."""
 
@@ -76,6 +79,15 @@ def plan_starts(spec: StackSpec, cfg: RobotConfig) -> list[tuple[float, float, f
     starts = read_starts(spec.starts)
     if len(starts) < spec.runs:
         raise ValueError(f"{spec.starts}: {len(starts)} starts, {spec.runs} runs asked for")
+    centre = plan_for(cfg, pose=goal).nav.landmark.beacons.mean(axis=0)
+    reach = PLAUSIBLE_RANGE_FACTOR * cfg.supervisor.d_max_m
+    for i, s in enumerate(starts[: spec.runs]):
+        d = math.hypot(s[0] - centre[0], s[1] - centre[1])
+        if d > reach:
+            raise ValueError(
+                f"{spec.starts}: start {i + 1} {tuple(s)} is {d:.1f} m from the landmark, beyond every region a robot "
+                f"could find its beacons from ({PLAUSIBLE_RANGE_FACTOR:g} × [supervisor] d_max_m = {reach:g} m)"
+            )
     return starts[: spec.runs]
 
 

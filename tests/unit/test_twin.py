@@ -90,6 +90,20 @@ def test_bad_arguments_are_refused_naming_them() -> None:
         StackSpec(runs=0, seed=0)
 
 
+def test_a_start_file_with_an_implausible_start_is_a_one_line_error(tmp_path: Path) -> None:
+    good = tmp_path / "starts.txt"
+    good.write_text("# x y theta\n0.5 -2.0 0.1\n-1.0, -3.0, 0.2\n")
+    assert plan_starts(StackSpec(runs=2, seed=0, starts=str(good)), CFG) == [(0.5, -2.0, 0.1), (-1.0, -3.0, 0.2)]
+    far = tmp_path / "far.txt"
+    far.write_text("0.5 -2.0 0.1\n120 -300 0\n")  # cm instead of m
+    with pytest.raises(ValueError, match=r"start 2 .* m from the landmark, beyond every region"):
+        plan_starts(StackSpec(runs=2, seed=0, starts=str(far)), CFG)
+    bad = tmp_path / "bad.txt"
+    bad.write_text("0.5 -2.0\n")
+    with pytest.raises(ValueError, match=r"bad.txt:1: expected three finite numbers"):
+        plan_starts(StackSpec(runs=1, seed=0, starts=str(bad)), CFG)
+
+
 def test_uniform_q_starts_are_inside_q_and_reproducible() -> None:
     spec = StackSpec(runs=20, seed=4)
     a, b = plan_starts(spec, CFG), plan_starts(spec, CFG)
