@@ -5,7 +5,8 @@ place and straight translations along the heading (forwards or backwards: a unic
 heading). :func:`segments` turns its dense poses into that sequence; :func:`command` follows it:
 
 * **rotate** to the segment's heading at up to ``turn_radps`` (proportional to the error), until within
-  ``rotate_tol_rad``;
+  ``rotate_tol_rad``; a rotation of at most ``walk_through_rad`` between two walks is not stopped for: the
+  lattice's heading steps make many such small rotations, which the next walk's steering takes up;
 * **walk** along the segment's line at ``speed_mps`` (``slow_mps`` for the last ``slow_within_m``), steering
   towards the line: the desired heading is the segment's plus sign(v)·atan(k_y·e_y) (e_y the distance to the
   right of the line, at most ``max_steer_rad``), and ω = k_θ × its error — so a sideways slip leaves only an
@@ -60,6 +61,7 @@ class TrackParams:
     k_cross: float = 3.0  # 1/m: steer atan(k·e_y) towards the line …
     max_steer_rad: float = 0.2  # … at most this far off the segment's heading
     rotate_tol_rad: float = 0.02
+    walk_through_rad: float = 0.08  # a rotation smaller than this between two walks is steered while walking
     min_turn_radps: float = 0.05
     max_cross_m: float = 0.35  # the pose estimate scatters by several cm a few metres from the landmark
     max_heading_rad: float = 0.5
@@ -158,7 +160,15 @@ def command(plan: Plan, q: tuple[float, float, float], t_s: float, params: Track
         elapsed = t_s - float(plan.segment_started_s)  # type: ignore[arg-type]
         err = float(wrap_angle(seg.heading - th))
         if seg.rotation:
-            if abs(err) <= params.rotate_tol_rad:
+            before = plan.segments[plan.index - 1] if plan.index > 0 else None
+            between_walks = (
+                before is not None
+                and not before.rotation
+                and plan.index + 1 < len(plan.segments)
+                and not plan.segments[plan.index + 1].rotation
+                and abs(float(wrap_angle(seg.heading - before.heading))) <= params.walk_through_rad
+            )
+            if abs(err) <= params.rotate_tol_rad or between_walks:
                 plan = replace(plan, index=plan.index + 1, segment_started_s=None)
                 continue
             if elapsed > abs(err) / params.turn_radps + params.patience_s:

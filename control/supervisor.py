@@ -146,6 +146,7 @@ class SupervisorParams:
     track_horizon_s: float = 0.15  # about the legs' lag and one control period: the next step checks again
     track_max_plans: int = 3
     track_replan_s: float = 2.0
+    track_max_segments: int = 40  # a path of more rotate/walk pieces (cusps near the landmark) is left to f̂₂
     escape_input: tuple[float, float] = (0.0, 0.2)  # u₃ = (α₁ m/s, α₂ rad/s) of eq. 39, used where f̄₂ vanishes (on W^c)
     experimental: ExperimentalParams = field(default_factory=ExperimentalParams)
 
@@ -592,8 +593,9 @@ class Supervisor:
         ):
             path = self.planner(qc)
             self._m = m = replace(m, track_plans=m.track_plans + 1, track_last_plan_s=t)
-            if path is not None and len(path) >= 2:
-                self._go(State.TRACK, t, track_plan=pt.plan(path, p.track))
+            plan = pt.plan(path, p.track) if path is not None and len(path) >= 2 else None
+            if plan is not None and 0 < len(plan.segments) <= p.track_max_segments:
+                self._go(State.TRACK, t, track_plan=plan)
                 m = self._m
         if m.state != State.TRACK or m.track_plan is None:
             return None
