@@ -146,7 +146,7 @@ class SupervisorParams:
     track_horizon_s: float = 0.15  # about the legs' lag and one control period: the next step checks again
     track_max_plans: int = 3
     track_replan_s: float = 2.0
-    track_max_segments: int = 40  # a path of more rotate/walk pieces (cusps near the landmark) is left to f̂₂
+    track_max_segments: int = 120  # a path of more rotate/walk pieces (cusps near the landmark) is left to f̂₂
     escape_input: tuple[float, float] = (0.0, 0.2)  # u₃ = (α₁ m/s, α₂ rad/s) of eq. 39, used where f̄₂ vanishes (on W^c)
     experimental: ExperimentalParams = field(default_factory=ExperimentalParams)
 
