@@ -9,7 +9,7 @@ Pure and configuration-free: :class:`GoalSettings` carries what the planner need
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Literal, Protocol
 
@@ -108,8 +108,13 @@ def sigma_for(settings: GoalSettings, nav: ThreeBeaconNavigation) -> Sigma:
     return ManifoldSigma(manifold, destabilising_sign(nav, manifold))
 
 
-def plan_goal(settings: GoalSettings, *, pose: object = None, zeta_goal: object = None) -> GoalPlan:
-    """Build φ and σ for a goal given as a world pose or as bearings ζ*; raise GoalRefusedError saying why."""
+def plan_goal(
+    settings: GoalSettings, *, pose: object = None, zeta_goal: object = None, with_paths: bool = True
+) -> GoalPlan:
+    """Build φ and σ for a goal given as a world pose or as bearings ζ*; raise GoalRefusedError saying why.
+
+    ``with_paths``: also the short controller's paths (:func:`add_paths`; about a second), when the settings
+    choose it; the supervisor process builds them in the background instead."""
     if (pose is None) == (zeta_goal is None):
         raise GoalRefusedError("give exactly one of a pose or bearings")
     values = np.asarray(pose if pose is not None else zeta_goal, dtype=float)
@@ -131,22 +136,27 @@ def plan_goal(settings: GoalSettings, *, pose: object = None, zeta_goal: object 
     except (ControlError, ValueError) as e:
         what = "pose" if pose is not None else "bearings"
         raise GoalRefusedError(f"{what} {np.round(values, 4).tolist()}: {e}") from None
-    paths = None
-    if settings.controller == "shortest":
-        try:
-            paths = path_field(settings, nav)
-        except ControlError:
-            paths = None  # a goal too near the edge of Q for the margin: the paper's controller takes it there
     q = values if pose is not None else nav.goal
     z = nav.zeta_goal
-    return GoalPlan(
+    plan = GoalPlan(
         "pose" if pose is not None else "snapshot",
         (float(q[0]), float(q[1]), float(q[2])),
         (float(z[0]), float(z[1]), float(z[2])),
         nav,
         sigma,
-        paths,
     )
+    return add_paths(plan, settings) if with_paths else plan
+
+
+def add_paths(plan: GoalPlan, settings: GoalSettings) -> GoalPlan:
+    """``plan`` with the short controller's paths when the settings choose it (else ``plan`` itself); a goal
+    too near the edge of Q for the margin gets none: the paper's controller takes it there."""
+    if settings.controller != "shortest" or plan.paths is not None:
+        return plan
+    try:
+        return replace(plan, paths=path_field(settings, plan.nav))
+    except ControlError:
+        return plan
 
 
 def path_field(settings: GoalSettings, nav: ThreeBeaconNavigation) -> ShortestPathField:

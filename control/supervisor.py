@@ -372,6 +372,10 @@ class Supervisor:
         self._qf = None
         self._search = _Search()
 
+    def set_planner(self, planner: Planner | None) -> None:
+        """Paths to the current goal became available (or went away): tracked from the next F2 step on."""
+        self.planner = planner
+
     def clear_goal(self) -> None:
         self._m = _Memory()
         self._search = _Search()

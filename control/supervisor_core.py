@@ -14,12 +14,12 @@ from __future__ import annotations
 import threading
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
 from control.gait_levels import GaitLevels, quantise
-from control.goal import GoalPlan, GoalRefusedError, GoalSettings, plan_goal, snapshot_bearings
+from control.goal import GoalPlan, GoalRefusedError, GoalSettings, add_paths, plan_goal, snapshot_bearings
 from control.pose_estimate import NOT_INVERTIBLE
 from control.supervisor import Decision, Observation, SearchReport, State, Supervisor, SupervisorParams
 
@@ -182,14 +182,26 @@ class Step:
     command: dict[str, Any]
 
 
+PathsMode = Literal["now", "background", "manual"]
+"""When the short controller's paths to a goal are built (about a second): ``now`` with the goal (the twin,
+tests), ``background`` in a thread while the paper's controller starts (the supervisor process: planning must
+not stall the loop or the goal's reply), ``manual`` only when :meth:`SupervisorCore.attach_paths` is called
+(replay: at the step the recording says they became ready)."""
+
+
 class SupervisorCore:
     """The supervisor without middleware: adopts goals, keeps the recent bearings, steps the state machine.
 
-    Thread-safe: :meth:`request_goal` may run on a callback thread while :meth:`step` runs in the loop.
+    Thread-safe: :meth:`request_goal` may run on a callback thread while :meth:`step` runs in the loop. Every
+    ControllerState says whether the short controller's paths were in use (``planner``), so that replay
+    attaches them at the same step.
     """
 
-    def __init__(self, settings: CoreSettings) -> None:
+    def __init__(self, settings: CoreSettings, paths: PathsMode = "now") -> None:
         self.settings = settings
+        self.paths_mode: PathsMode = paths
+        self.planner_ready = False
+        self._ready_paths: GoalPlan | None = None  # built in the background, adopted at the next step
         self.params = settings.params
         self.supervisor = Supervisor(None, None, self.params)
         self.plan: GoalPlan | None = None
@@ -217,8 +229,28 @@ class SupervisorCore:
                 self._mean_bearing = float(np.mean(seen))
 
     def plan_goal(self, *, pose: object = None, zeta_goal: object = None) -> GoalPlan:
-        """Plan a goal with this core's settings (GoalRefusedError saying why it cannot be adopted)."""
-        return plan_goal(self.settings.goal, pose=pose, zeta_goal=zeta_goal)
+        """Plan a goal with this core's settings (GoalRefusedError saying why it cannot be adopted); with the
+        paths only in mode ``now``."""
+        return plan_goal(self.settings.goal, pose=pose, zeta_goal=zeta_goal, with_paths=self.paths_mode == "now")
+
+    def attach_paths(self) -> None:
+        """Build the current goal's paths now and use them from the next step (mode ``manual``)."""
+        with self._lock:
+            plan = self._pending or self.plan
+        if plan is not None:
+            self._paths_ready(add_paths(plan, self.settings.goal))
+
+    def _paths_ready(self, plan: GoalPlan) -> None:
+        with self._lock:
+            self._ready_paths = plan
+
+    def _build_in_background(self, plan: GoalPlan) -> None:
+        if self.settings.goal.controller != "shortest" or plan.paths is not None:
+            return
+        goal_settings = self.settings.goal
+        threading.Thread(
+            target=lambda: self._paths_ready(add_paths(plan, goal_settings)), name="path-planner", daemon=True
+        ).start()
 
     def request_goal(self, goal: GoalLike, now_ns: int) -> dict[str, Any]:
         """Handle a goal request; returns the GoalReply fields. The goal takes effect at the next step."""
@@ -231,8 +263,7 @@ class SupervisorCore:
                 plan = self.plan_goal(zeta_goal=snapshot_bearings(history, now_ns, ok=STATUS_OK))
         except GoalRefusedError as e:
             return {"accepted": False, "reason": str(e)[:256], "pose": None, "zeta_goal": None}
-        with self._lock:
-            self._pending = plan
+        self.set_plan(plan)
         return {
             "accepted": True,
             "reason": f"{plan.kind} goal adopted",
@@ -244,6 +275,8 @@ class SupervisorCore:
         """Adopt a goal at the next step (as request_goal does once the goal is planned)."""
         with self._lock:
             self._pending = plan
+        if self.paths_mode == "background":
+            self._build_in_background(plan)
 
     # -- the control step
 
@@ -251,6 +284,7 @@ class SupervisorCore:
         """Advance the state machine with the newest pose (or None) at ``now_ns``; return what to publish."""
         with self._lock:
             pending, self._pending = self._pending, None
+            ready, self._ready_paths = self._ready_paths, None
             mean_bearing = self._mean_bearing
             latest_bearings = self._latest_bearings
             bearings_seq = self._bearings_seq
@@ -258,6 +292,11 @@ class SupervisorCore:
             self.plan = pending
             planner = pending.path_from if pending.paths is not None else None
             self.supervisor.set_goal(pending.nav, pending.sigma, now_ns / 1e9, planner)
+            self.planner_ready = planner is not None
+        if ready is not None and ready.paths is not None and self.plan is not None and ready.nav is self.plan.nav:
+            self.plan = ready  # the paths to the current goal are ready: tracked from the next F2 step
+            self.supervisor.set_planner(ready.path_from)
+            self.planner_ready = True
             self._last_moving = None
         obs = observation(pose, now_ns, self.settings.max_pose_age_s, mean_bearing, latest_bearings)
         if obs.q is not None and self.plan is not None and not bool(self.plan.nav.inside([obs.q])[0]):
@@ -287,6 +326,7 @@ class SupervisorCore:
             **search_fields(decision, self.supervisor.search_report()),
             "step_ns": now_ns,
             "bearings_seq": bearings_seq,
+            "planner": self.planner_ready,
         }
         return Step(decision, state, command)
 

@@ -663,10 +663,12 @@ def _set_goal(node: Any, goal: Sequence[float], log: StructLogger, timeout_s: fl
     deadline = time.monotonic() + timeout_s
     request = node.make(Goal, kind="pose", pose=tuple(float(v) for v in goal))
     while True:
-        try:
-            replies = node.query(keys.GOAL, request, timeout_s=1.0)
+        try:  # planning a goal takes the short controller about a second: wait for the answer, not 1 s
+            replies = node.query(keys.GOAL, request, timeout_s=max(1.0, deadline - time.monotonic()))
         except NodeError as e:
-            raise LaunchError(f"goal {list(goal)}: {e}", EXIT_CONFIG) from None
+            if "Timeout" not in str(e):
+                raise LaunchError(f"goal {list(goal)}: {e}", EXIT_CONFIG) from None
+            replies = []  # no answer in time: as if nobody answered (retried until the deadline)
         if replies:
             reply = replies[0]
             assert isinstance(reply, GoalReply)

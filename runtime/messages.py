@@ -199,6 +199,9 @@ class ControllerState(Message, frozen=True, kw_only=True):
     what ``rhex-servo replay`` needs to re-run the step exactly."""
     bearings_seq: U64 | None = None
     """``seq`` of the newest Bearings message the supervisor had taken in when it stepped."""
+    planner: bool = False
+    """The short controller's paths to the goal were in use at this step (they are built in the background
+    after a goal; replay attaches them where the recording says)."""
     phi: float | None = None
     xi: float | None = None
     sigma: float | None = None

@@ -157,7 +157,7 @@ def replay_supervisor(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str
     if missing or (states and states[0].seq != 0):
         out.notes.append(f"the recording lost supervisor messages (seq {missing[:5]}…): compared what is there")
     by_seq = {m.seq: m for m in commands}
-    core = core_for(cfg)
+    core = core_for(cfg, paths="manual")  # the short controller's paths: attached where the recording says
     goal: tuple[float, float, float] | None = None
     fed = -1
     state_key, cmd_key = keys.CONTROL_STATE.key(robot_id), keys.GAIT_COMMAND.key(robot_id)
@@ -178,6 +178,8 @@ def replay_supervisor(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str
                 if b is not None:
                     core.add_bearings(b)
             fed = max(fed, st.bearings_seq)
+        if st.planner and not core.planner_ready:
+            core.attach_paths()
         pose = c.pose_by_seq.get(st.pose_seq) if st.pose_seq is not None else None
         step = core.step(pose, st.step_ns)
         t = (st.step_ns - t0_ns) / 1e9

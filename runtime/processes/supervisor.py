@@ -33,7 +33,7 @@ from control.hybrid import ExperimentalParams
 from control.navigation import ThreeBeaconNavigation
 from control.path_tracking import TrackParams
 from control.supervisor import SupervisorParams
-from control.supervisor_core import CoreSettings, SupervisorCore
+from control.supervisor_core import CoreSettings, PathsMode, SupervisorCore
 from runtime import keys
 from runtime.config import GaitSection, RobotConfig
 from runtime.messages import DriverStatus, Goal, GoalReply, PoseEstimate
@@ -155,9 +155,10 @@ def core_settings(cfg: RobotConfig) -> CoreSettings:
     return CoreSettings(supervisor_params(cfg), goal_settings(cfg), levels, cfg.supervisor.max_pose_age_s)
 
 
-def core_for(cfg: RobotConfig) -> SupervisorCore:
-    """The supervisor core for a configuration (what the process, the twin and replay all run)."""
-    return SupervisorCore(core_settings(cfg))
+def core_for(cfg: RobotConfig, paths: PathsMode = "now") -> SupervisorCore:
+    """The supervisor core for a configuration (what the process, the twin and replay all run); ``paths``: when
+    the short controller's paths are built (:data:`~control.supervisor_core.PathsMode`)."""
+    return SupervisorCore(core_settings(cfg), paths)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -198,7 +199,7 @@ class StepTiming:
 def main(node: Node, *, idle: bool = False) -> int:
     """The supervisor loop. Adopts ``[supervisor] goal`` at start unless ``idle`` (then it stands until a goal)."""
     cfg = node.config
-    core = core_for(cfg)
+    core = core_for(cfg, paths="background")  # the short controller's paths never stall the loop or a reply
     if not idle:
         try:
             core.set_plan(core.plan_goal(pose=cfg.supervisor.goal))

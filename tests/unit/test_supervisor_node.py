@@ -16,7 +16,8 @@ from runtime.config import load_config
 from runtime.messages import Bearings, ControllerState, GaitCommand, Goal, GoalReply, PoseEstimate, encode
 from runtime.processes import supervisor as sup
 
-CFG = load_config(None, ["supervisor.nav_kappa=1000.0", "supervisor.epsilon=1e-5"])
+CFG = load_config(None, ["supervisor.nav_kappa=1000.0", "supervisor.epsilon=1e-5", "supervisor.controller=paper"])
+"""The paper's controller: these tests are about its F2/F1 semantics (the short controller: the last test)."""
 GOAL = (0.0, -1.6, 0.0)
 T0 = 10**12  # a monotonic time in ns
 MAX_AGE_S = CFG.supervisor.max_pose_age_s
@@ -347,3 +348,12 @@ def test_a_visible_pose_beyond_the_range_barrier_walks_forwards_not_spins() -> N
         step = core.step(pose_msg(q, t, seq=k), t)
     assert step is not None and step.state["mode"] == "recover" and step.state["situation"] == "TOO_FAR"
     assert step.command["speed_level"] > 0 and "range barrier" in step.state["reason"]
+
+
+def test_the_default_controller_tracks_the_shortest_visible_path() -> None:
+    cfg = load_config(None)
+    assert cfg.supervisor.controller == "shortest"
+    core = sup.core_for(cfg)
+    core.set_plan(sup.plan_for(cfg, pose=GOAL))
+    step = core.step(pose_msg((0.3, -2.8, 0.0), T0), T0 + 10**6)
+    assert step.state["mode"] == "track" and not step.command["stop"], step.state["reason"]
