@@ -5,7 +5,7 @@ Two parts:
 * :class:`GaitDriverCore` — an I/O-free state machine driven by an explicit clock (seconds, monotonic).
   It validates commands, quantises them to the robot's discrete gait speeds, decides which frame is due
   (GAIT_CMD, STOP, DRIVER_HEARTBEAT) under rate limits, runs the deadman, watches the motor stack's
-  heartbeat and the bus's error frames and send failures, and reports a :class:`DriverStatus`.
+  heartbeat and the bus's error frames and send failures, and reports a :class:`DriverSnapshot`.
 * :class:`GaitDriverLoop` — the one thin loop that owns a :class:`~drivers.can_bus.CanLink`, feeds the core
   with commands (``submit``, thread-safe) and received frames (a reader thread), sends what the core asks
   for, and hands status snapshots to a sink.
@@ -289,7 +289,7 @@ class SentCommand:
 
 
 @dataclass(frozen=True)
-class DriverStatus:
+class DriverSnapshot:
     """A snapshot for the runtime to publish. Ages in s (None: never); speeds in m/s and rad/s."""
 
     stamp_s: float
@@ -680,11 +680,11 @@ class GaitDriverCore:
         )
         return OutgoingFrame(FrameKind.DRIVER_HEARTBEAT, gp.encode(frame), frame, None)
 
-    def status(self, now: float) -> DriverStatus:
+    def status(self, now: float) -> DriverSnapshot:
         self._refresh(now)
         motor = self._motor
         counters = {k: (dict(v) if isinstance(v, dict) else v) for k, v in self._counters.items()}
-        return DriverStatus(
+        return DriverSnapshot(
             stamp_s=now,
             state=self._state.name,
             faults=_fault_names(self._faults_now(now), gp.DriverFault),
@@ -708,7 +708,7 @@ class GaitDriverLoop:
     """The thin I/O loop around :class:`GaitDriverCore`.
 
     One thread runs :meth:`run`; a reader thread it starts turns received frames into events; any thread
-    may call :meth:`submit`. ``status_sink`` receives a :class:`DriverStatus` at ``status_rate_hz`` and on
+    may call :meth:`submit`. ``status_sink`` receives a :class:`DriverSnapshot` at ``status_rate_hz`` and on
     every state change, from the loop thread.
     """
 
@@ -716,7 +716,7 @@ class GaitDriverLoop:
         self,
         core: GaitDriverCore,
         link: CanLink,
-        status_sink: Callable[[DriverStatus], None] | None = None,
+        status_sink: Callable[[DriverSnapshot], None] | None = None,
         status_rate_hz: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -729,13 +729,13 @@ class GaitDriverLoop:
         self._clock = clock
         self._events: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self._lock = threading.Lock()
-        self._latest: DriverStatus | None = None
+        self._latest: DriverSnapshot | None = None
 
     def submit(self, cmd: GaitCommandInput) -> None:
         """Hand a command to the loop (thread-safe, non-blocking)."""
         self._events.put(("cmd", cmd))
 
-    def latest_status(self) -> DriverStatus | None:
+    def latest_status(self) -> DriverSnapshot | None:
         with self._lock:
             return self._latest
 
@@ -767,7 +767,7 @@ class GaitDriverLoop:
         if self._sink is not None:
             self._sink(status)
 
-    def run(self, stop_event: threading.Event, duration_s: float | None = None) -> DriverStatus:
+    def run(self, stop_event: threading.Event, duration_s: float | None = None) -> DriverSnapshot:
         """Run until ``stop_event`` is set or ``duration_s`` has passed; sends STOP (SHUTDOWN) on exit."""
         start = self._clock()
         end = math.inf if duration_s is None else start + duration_s
@@ -883,7 +883,7 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
 
-    def sink(status: DriverStatus) -> None:
+    def sink(status: DriverSnapshot) -> None:
         print(json.dumps(status.to_dict()), flush=True)
 
     loop = GaitDriverLoop(GaitDriverCore(config, time.monotonic()), link, sink, args.status_rate_hz)

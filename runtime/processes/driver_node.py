@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from drivers.can_bus import CanLinkError
-from drivers.gait_driver import DriverStatus, FrameKind, GaitCommandInput, GaitDriverCore, GaitDriverLoop
+from drivers.gait_driver import DriverSnapshot, FrameKind, GaitCommandInput, GaitDriverCore, GaitDriverLoop
 from runtime import keys
 from runtime.messages import GaitCommand
 from runtime.node import EXIT_ERROR, EXIT_OK, Node
@@ -59,7 +59,7 @@ def flatten_counters(counters: Mapping[str, Any], prefix: str = "") -> dict[str,
     return out
 
 
-def status_fields(status: DriverStatus) -> dict[str, Any]:
+def status_fields(status: DriverSnapshot) -> dict[str, Any]:
     """The DriverStatus message payload for one driver-core snapshot (pure)."""
     sent = status.last_sent
     return {
@@ -86,7 +86,7 @@ def main(node: Node) -> int:
         return EXIT_ERROR
     status_pub = node.publisher(keys.DRIVER_STATUS)
 
-    def publish(status: DriverStatus) -> None:
+    def publish(status: DriverSnapshot) -> None:
         status_pub.publish(**status_fields(status))
 
     loop = GaitDriverLoop(GaitDriverCore(core_config, time.monotonic()), link, publish, cfg.driver.status_rate_hz)
