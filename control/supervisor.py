@@ -3,6 +3,8 @@
 States and transitions (each transition names its reason in the returned :class:`Decision`):
 
     IDLE ──goal──► F2 (f̂₂, eq. 61/63)
+    F2 ──a planner is set and gives a path from here (the short controller, control.path_tracking)──► TRACK
+    TRACK ──the path's end──► F1; ──off the path, a stalled segment, or bearings ahead that would leave Q──► F2
     F2 ──σ crosses zero (the stable-manifold approximation), confirmed on `flip_confirm` samples──► F1
     F1 ──ξ ≤ γ (center manifold) outside the goal set, after `min_dwell_f1_s`──► F2
     F1, F2 ──φ < ε, or position and heading within tolerance──► SETTLE (stop, so that no turn is still going on)
