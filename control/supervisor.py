@@ -141,7 +141,7 @@ class SupervisorParams:
     fine: fa.FineParams = field(default_factory=lambda: fa.FineParams(radius_m=0.0))
     # The short controller (control.path_tracking): with a planner (``set_goal(..., planner=)``), follow the
     # shortest visible path from where Q is entered; the navigation function stays the safety certificate:
-    # the steering is clamped to the headings that keep the beacons in Q, and a command whose pose
+    # the steering is clamped to the headings that keep the beacons in Q, and a command whose bearings
     # ``track_horizon_s`` ahead would leave Q, a robot off the path, or a stalled segment → f̂₂ takes over
     # (TRACK → F2), planning again at most ``track_max_plans`` times per goal, ``track_replan_s`` apart.
     track: pt.TrackParams = field(default_factory=pt.TrackParams)
@@ -193,6 +193,12 @@ class SupervisorParams:
             raise ControlError("the fine approach (fine.radius_m > 0) needs settle_dwell_s > 0: it plans from SETTLE")
         if not 0 < self.edge_guard_factor < 1:
             raise ControlError(f"edge_guard_factor must lie in (0, 1), got {self.edge_guard_factor}")
+        if not (np.isfinite(self.track_horizon_s) and self.track_horizon_s > 0 and self.track_replan_s >= 0):
+            raise ControlError(f"track_horizon_s must be > 0 and track_replan_s ≥ 0, got {self.track_horizon_s}, "
+                               f"{self.track_replan_s}")  # fmt: skip
+        if self.track_max_plans < 0 or self.track_max_segments < 1:
+            raise ControlError(f"track_max_plans must be ≥ 0 and track_max_segments ≥ 1, got {self.track_max_plans}, "
+                               f"{self.track_max_segments}")  # fmt: skip
 
 
 @dataclass(frozen=True)
