@@ -247,6 +247,10 @@ def report(summary: dict[str, Any], command: str, where: str) -> str:
         st = s[key]
         if st:
             lines.append(f"- {key}: mean {st['mean']} {unit}, median {st['median']}, p90 {st['p90']}, max {st['max']}")
+    wall = s.get("wall_s_per_run")
+    if wall:
+        lines.append(f"- wall time per run (one core, {where}): mean {wall['mean']} s, median {wall['median']}, "
+                     f"p90 {wall['p90']}, max {wall['max']}")  # fmt: skip
     lines += ["", "| start distance | runs | reached | arc ratio mean |", "|---|---|---|---|"]
     for k, v in s["by_start_distance"].items():
         ar = v["arc_length_ratio"]
