@@ -28,7 +28,6 @@ SNAPSHOT_WINDOW_S = 0.25
 
 SigmaName = Literal["sigma1", "sigma2", "sigma3"]
 ControllerName = Literal["paper", "shortest"]
-CONTROLLERS: tuple[str, ...] = ("paper", "shortest")
 
 
 class GoalRefusedError(ValueError):
@@ -38,7 +37,9 @@ class GoalRefusedError(ValueError):
 @dataclass(frozen=True)
 class GoalSettings:
     """What goal planning needs: the landmark (eq. 1), Q's half field of view (rad; the lens's minus a margin)
-    and range barrier distance (m), φ's exponent k and squashing κ (eq. 8), and σ (§III-F) with its order."""
+    and range barrier distance (m), φ's exponent k and squashing κ (eq. 8), σ (§III-F) with its order, and the
+    controller: ``paper`` (the hybrid controller alone) or ``shortest`` (track the shortest visible path,
+    planned inside Q shrunk by ``plan_margin_rad`` on a lattice of ``plan_resolution_m``)."""
 
     landmark: Landmark
     fov_half_rad: float
