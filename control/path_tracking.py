@@ -70,11 +70,14 @@ class TrackParams:
     min_rotation_rad: float = 0.02  # smaller heading changes are not a rotation segment
 
     def __post_init__(self) -> None:
-        for name in ("speed_mps", "slow_mps", "turn_radps", "k_heading", "k_cross", "rotate_tol_rad",
-                     "max_cross_m", "max_heading_rad", "patience_s"):  # fmt: skip
+        for name in ("speed_mps", "slow_mps", "turn_radps", "k_heading", "k_cross", "max_steer_rad",
+                     "rotate_tol_rad", "max_cross_m", "max_heading_rad", "patience_s", "min_turn_radps",
+                     "min_segment_m", "min_rotation_rad"):  # fmt: skip
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ControlError(f"TrackParams.{name} must be finite and > 0, got {v}")
+        if not (math.isfinite(self.walk_through_rad) and self.walk_through_rad >= 0):
+            raise ControlError(f"TrackParams.walk_through_rad must be finite and ≥ 0, got {self.walk_through_rad}")
 
 
 @dataclass(frozen=True)

@@ -88,3 +88,12 @@ def test_a_stalled_segment_times_out() -> None:
     plan, *_ = pt.command(plan, (0.0, 0.0, 0.0), 0.0, P)
     _, _, _, status, reason = pt.command(plan, (0.0, 0.01, 0.0), 0.5 / P.slow_mps + P.patience_s + 1.0, P)
     assert status is pt.Status.LOST and "not walked" in reason
+
+
+def test_bad_parameters_are_refused() -> None:
+    with pytest.raises(pt.ControlError, match="speed_mps"):
+        pt.TrackParams(speed_mps=0.0)
+    with pytest.raises(pt.ControlError, match="walk_through_rad"):
+        pt.TrackParams(walk_through_rad=-0.1)
+    with pytest.raises(pt.ControlError, match=r"\(N, 3\)"):
+        pt.segments(np.zeros((3, 2)))
