@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from functools import lru_cache
-from typing import Literal, Protocol
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from control.camera_map import Landmark, camera_map
 from control.errors import ControlError
 from control.navigation import ThreeBeaconNavigation
+from control.pose_estimate import BearingsLike
 from control.shortest_path import FloatArray, LatticeSpec, ShortestPathField, navigation_bounds
 from control.sigma import DivergenceSigma, ManifoldSigma, Sigma, XiAscentSigma, destabilising_sign
 from control.stable_manifold import stable_manifold_for_navigation
@@ -74,17 +75,6 @@ class GoalPlan:
             return self.paths.path(q)
         except ControlError:  # NoPathError: outside the shrunk Q, or not connected
             return None
-
-
-class BearingsLike(Protocol):
-    """The fields of a bearings message a snapshot reads (``runtime.messages.Bearings`` has them)."""
-
-    @property
-    def zeta(self) -> tuple[float, float, float] | None: ...
-    @property
-    def status(self) -> str: ...
-    @property
-    def frame_stamp_ns(self) -> int: ...
 
 
 def navigation_for(settings: GoalSettings, zeta_goal: object) -> ThreeBeaconNavigation:

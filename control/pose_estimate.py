@@ -27,7 +27,7 @@ NOT_INVERTIBLE = "NOT_INVERTIBLE"
 
 
 class BearingsLike(Protocol):
-    """The fields of a bearings message the estimate reads (``runtime.messages.Bearings`` has them)."""
+    """The fields of a bearings message the control cores read (``runtime.messages.Bearings`` has them)."""
 
     @property
     def seq(self) -> int: ...
@@ -37,6 +37,8 @@ class BearingsLike(Protocol):
     def status(self) -> str: ...
     @property
     def zeta(self) -> tuple[float, float, float] | None: ...
+    @property
+    def seen_zeta(self) -> tuple[float | None, float | None, float | None]: ...
     @property
     def frame_stamp_ns(self) -> int: ...
     @property

@@ -20,7 +20,7 @@ import numpy as np
 
 from control.gait_levels import GaitLevels, quantise
 from control.goal import GoalPlan, GoalRefusedError, GoalSettings, add_paths, plan_goal, snapshot_bearings
-from control.pose_estimate import NOT_INVERTIBLE
+from control.pose_estimate import NOT_INVERTIBLE, BearingsLike
 from control.supervisor import Decision, Observation, SearchReport, State, Supervisor, SupervisorParams
 
 STATUS_OK = "OK"
@@ -63,21 +63,6 @@ class PoseLike(Protocol):
     def frame_stamp_ns(self) -> int: ...
     @property
     def replayed(self) -> bool: ...
-
-
-class BearingsLike(Protocol):
-    """The fields of a bearings message the core reads (``runtime.messages.Bearings``)."""
-
-    @property
-    def seq(self) -> int: ...
-    @property
-    def status(self) -> str: ...
-    @property
-    def zeta(self) -> tuple[float, float, float] | None: ...
-    @property
-    def seen_zeta(self) -> tuple[float | None, float | None, float | None]: ...
-    @property
-    def frame_stamp_ns(self) -> int: ...
 
 
 class GoalLike(Protocol):

@@ -48,8 +48,7 @@ from drivers import gait_protocol as gp
 from drivers.can_bus import CanBusConfig, ReceivedFrame
 from runtime import keys
 from runtime.harness.can_sniffer import BusSniffer
-from runtime.harness.children import Child, HarnessError, free_port, hermetic_config_text
-from runtime.harness.children import start_process as _start_process
+from runtime.harness.children import Child, HarnessError, free_port, hermetic_config_text, start_process
 from runtime.messages import (
     ControllerState,
     DriverStatus,
@@ -147,20 +146,6 @@ def distance(t: SimTruth, goal: Sequence[float] = GOAL) -> float:
 
 
 # ------------------------------------------------------------------------------------------------ processes
-
-
-def start_process(
-    name: str,
-    args: Sequence[str],
-    workdir: Path,
-    *,
-    module: str = "runtime.cli",
-    prefix: Sequence[str] = (),
-    env: dict[str, str] | None = None,
-) -> Child:
-    """``[*prefix] python -m <module> <args...>`` with its own NOTIFY_SOCKET (``runtime.harness.children``);
-    stdout and stderr go to files in ``workdir``."""
-    return _start_process(name, args, workdir, module=module, prefix=prefix, env=env)
 
 
 # ------------------------------------------------------------------------------------------------ observer

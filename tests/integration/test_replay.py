@@ -12,8 +12,9 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import pytest
@@ -68,22 +69,35 @@ def test_replay_is_identical(recording: Path) -> None:
     assert results["vision"]["identical"] and results["vision"]["compared"] >= 5  # the frames kept (every 30th)
 
 
-def test_an_altered_bearing_is_found_by_replaying_vision(recording: Path, tmp_path: Path) -> None:
+def altered_copy(recording: Path, path: Path, alter: Callable[[Any], Any | None]) -> Any:
+    """A copy of ``recording`` at ``path`` with the first message ``alter`` returns a replacement for replaced;
+    returns that replacement (None if none was)."""
     rec = read_recording(recording)
-    frames = {(m.message.seq, m.message.capture_stamp_ns) for m in rec.messages() if isinstance(m.message, CameraFrame)}
     prov = {k: v for k, v in rec.provenance.items() if k not in _RECORDER_FIELDS}
     prov.pop("started_unix_ns", None)
     prov.pop("started_monotonic_ns", None)
-    altered_path = tmp_path / "altered-vision.mcap"
     target = None
-    with Recorder(altered_path, provenance=prov, frames_policy="all") as out:
+    with Recorder(path, provenance=prov, frames_policy="all") as out:
         for m in rec.messages():
             msg = m.message
-            if (isinstance(msg, Bearings) and target is None and msg.zeta is not None
-                    and (msg.frame_seq, msg.frame_stamp_ns) in frames):  # fmt: skip
-                z = (msg.zeta[0] + 1e-4, msg.zeta[1], msg.zeta[2])
-                msg = target = msgspec.structs.replace(msg, zeta=z, seen_zeta=z)
+            if target is None and (new := alter(msg)) is not None:
+                msg = target = new
             out.record(m.key, msg, log_time_ns=m.log_time_ns)
+    return target
+
+
+def test_an_altered_bearing_is_found_by_replaying_vision(recording: Path, tmp_path: Path) -> None:
+    rec = read_recording(recording)
+    frames = {(m.message.seq, m.message.capture_stamp_ns) for m in rec.messages() if isinstance(m.message, CameraFrame)}
+
+    def alter(msg: Any) -> Any | None:
+        if isinstance(msg, Bearings) and msg.zeta is not None and (msg.frame_seq, msg.frame_stamp_ns) in frames:
+            z = (msg.zeta[0] + 1e-4, msg.zeta[1], msg.zeta[2])
+            return msgspec.structs.replace(msg, zeta=z, seen_zeta=z)
+        return None
+
+    altered_path = tmp_path / "altered-vision.mcap"
+    target = altered_copy(recording, altered_path, alter)
     assert target is not None, "no OK bearings of a kept frame in the recording"
     r = cli("replay", str(altered_path), "--process", "vision")
     assert r.returncode == 1, r.stdout + r.stderr
@@ -92,19 +106,13 @@ def test_an_altered_bearing_is_found_by_replaying_vision(recording: Path, tmp_pa
 
 
 def test_an_altered_command_is_reported_as_the_first_divergence(recording: Path, tmp_path: Path) -> None:
-    rec = read_recording(recording)
-    prov = {k: v for k, v in rec.provenance.items() if k not in _RECORDER_FIELDS}
-    prov.pop("started_unix_ns", None)
-    prov.pop("started_monotonic_ns", None)
+    def alter(msg: Any) -> Any | None:
+        if isinstance(msg, GaitCommand) and msg.source == "supervisor" and msg.seq == 120:
+            return msgspec.structs.replace(msg, turn_radps=msg.turn_radps + 0.001)
+        return None
+
     altered_path = tmp_path / "altered.mcap"
-    target = None
-    with Recorder(altered_path, provenance=prov, frames_policy="all") as out:
-        for m in rec.messages():
-            msg = m.message
-            if isinstance(msg, GaitCommand) and msg.source == "supervisor" and msg.seq == 120:
-                msg = msgspec.structs.replace(msg, turn_radps=msg.turn_radps + 0.001)
-                target = msg
-            out.record(m.key, msg, log_time_ns=m.log_time_ns)
+    target = altered_copy(recording, altered_path, alter)
     assert target is not None
     r = cli("replay", str(altered_path), "--process", "supervisor")
     assert r.returncode == 1, r.stdout + r.stderr
