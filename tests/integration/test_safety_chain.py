@@ -229,12 +229,13 @@ def test_beacons_occluded_emergency_stop_then_rotate_in_place_and_recover(graph:
     moved = math.hypot(rotating[-1].x_m - rotating[0].x_m, rotating[-1].y_m - rotating[0].y_m)
     assert moved < 0.02, f"moved {moved:.3f} m while rotating in place"
     assert t_estop < t_rot, "emergency: stop first, then rotate"
-    t_f2, _ = graph.wait_mode(["f2", "f1"], 20.0, after=t_off)
+    # back under control: TRACK with the default (short) controller, f2/f1 with the paper's or as its fallback
+    t_f2, _ = graph.wait_mode(["track", "f2", "f1"], 20.0, after=t_off)
     graph.poses.wait_for(lambda p: p.valid, 5.0, t_off, "a valid pose after the occluder left")
     back = walks_again(graph, mark, t_off, "the occluder left")
     print(f"\nbeacons occluded: EMERGENCY_STOP {ms(t_estop - t_on)}, STOP on the bus {ms(stop.received_s - t_on)}, "
           f"EMERGENCY_ROTATE {ms(t_rot - t_on)} after the occlusion (emergency_after_s 0.5); poses {sorted(seen)}; "
-          f"visible again -> f2/f1 {ms(t_f2 - t_off)}, GAIT_CMD walking {ms(back)}")
+          f"visible again -> track/f2/f1 {ms(t_f2 - t_off)}, GAIT_CMD walking {ms(back)}")
 
 
 # ------------------------------------------------------------------------------------------------ CAN faults
