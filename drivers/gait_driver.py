@@ -20,26 +20,23 @@ States (precedence top to bottom; every state except ACTIVE puts STOP on the bus
     STOPPED  the last valid command asked for a stop
     ACTIVE   GAIT_CMD on change (at most command_rate_max_hz) and refreshed at command_refresh_hz
 
-``python -m drivers.gait_driver`` runs the loop with JSON-lines commands on stdin and JSON-lines status on
-stdout (the zenoh process in runtime/ composes the same loop with subscriptions instead).
+The one CLI is ``rhex-servo driver``: the zenoh process composes this loop with a subscription
+(runtime/processes/driver_node.py), and ``rhex-servo driver --stdin`` with JSON-lines commands on stdin and
+JSON-lines status on stdout, for bench tests of the CAN link without zenoh.
 """
 
 from __future__ import annotations
 
-import argparse
 import collections
 import functools
 import itertools
-import json
 import logging
 import math
 import queue
-import signal
-import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from enum import StrEnum
 from typing import Any
 
@@ -47,13 +44,10 @@ from control.gait_levels import GaitLevels, quantise
 from drivers import gait_protocol as gp
 from drivers.can_bus import (
     CanLink,
-    CanLinkError,
     CanReceiveError,
     CanSendError,
     CanTxBufferFullError,
     ReceivedFrame,
-    add_bus_arguments,
-    bus_config_from_args,
 )
 
 log = logging.getLogger(__name__)
@@ -288,6 +282,41 @@ class SentCommand:
     sent_s: float
 
 
+CounterTable = dict[str, int | dict[str, int]]
+"""A snapshot of :class:`DriverCounters`: name → count, or name → {reason: count} for the per-reason ones."""
+
+
+@dataclass
+class DriverCounters:
+    """Every count the driver core keeps (monotonic since start; the runtime flattens them into DriverStatus)."""
+
+    commands_accepted: int = 0
+    commands_rejected: collections.Counter[str] = field(default_factory=collections.Counter)  # by CommandRejection
+    commands_clamped: int = 0
+    frames_sent: collections.Counter[str] = field(
+        default_factory=lambda: collections.Counter({k.value: 0 for k in FrameKind})
+    )
+    send_failures: int = 0
+    link_down_events: int = 0
+    status_frames: int = 0
+    status_rejected: collections.Counter[str] = field(default_factory=collections.Counter)  # by protocol error
+    status_stale: int = 0
+    status_lost: int = 0
+    error_frames: int = 0
+    bus_off_events: int = 0
+    receive_errors: int = 0
+    deadman_trips: int = 0
+    heartbeat_losses: int = 0
+
+    def table(self) -> CounterTable:
+        """A copy as plain dicts (the per-reason counters as ``{reason: n}``)."""
+        out: CounterTable = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = dict(value) if isinstance(value, collections.Counter) else int(value)
+        return out
+
+
 @dataclass(frozen=True)
 class DriverSnapshot:
     """A snapshot for the runtime to publish. Ages in s (None: never); speeds in m/s and rad/s."""
@@ -304,7 +333,7 @@ class DriverSnapshot:
     motor_faults: tuple[str, ...]
     measured_forward_mps: float | None
     measured_turn_radps: float | None
-    counters: dict[str, Any]
+    counters: CounterTable
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
@@ -357,23 +386,7 @@ class GaitDriverCore:
         self._last_sent: SentCommand | None = None
         self._state = gp.DriverState.IDLE
         self._heartbeat_ok = False
-        self._counters: dict[str, Any] = {
-            "commands_accepted": 0,
-            "commands_rejected": {},
-            "commands_clamped": 0,
-            "frames_sent": {k.value: 0 for k in FrameKind},
-            "send_failures": 0,
-            "link_down_events": 0,
-            "status_frames": 0,
-            "status_rejected": {},
-            "status_stale": 0,
-            "status_lost": 0,
-            "error_frames": 0,
-            "bus_off_events": 0,
-            "receive_errors": 0,
-            "deadman_trips": 0,
-            "heartbeat_losses": 0,
-        }
+        self._counters = DriverCounters()
 
     # ------------------------------------------------------------------ inputs
 
@@ -381,8 +394,7 @@ class GaitDriverCore:
         """Validate and take an upstream command; rejected commands are counted by reason."""
         verdict = self._validate(cmd, now)
         if verdict is not None:
-            rejected = self._counters["commands_rejected"]
-            rejected[verdict.value] = rejected.get(verdict.value, 0) + 1
+            self._counters.commands_rejected[verdict.value] += 1
             return CommandVerdict(False, verdict)
         self._refresh(now)
         q = quantise_command(float(cmd.forward_mps), float(cmd.turn_radps), self.config)
@@ -392,9 +404,9 @@ class GaitDriverCore:
         self._last_seq = cmd.seq
         origin = min(now, cmd.stamp_s) if self.config.use_source_stamp else now
         self._fresh_until = origin + self.config.timeout_s
-        self._counters["commands_accepted"] += 1
+        self._counters.commands_accepted += 1
         if q.clamped:
-            self._counters["commands_clamped"] += 1
+            self._counters.commands_clamped += 1
         self._refresh(now)
         return CommandVerdict(True, None, q.clamped)
 
@@ -432,30 +444,28 @@ class GaitDriverCore:
         try:
             status = gp.decode(frame.arbitration_id, frame.data)
         except gp.ProtocolError as e:
-            rejected = self._counters["status_rejected"]
-            key = type(e).__name__
-            rejected[key] = rejected.get(key, 0) + 1
+            self._counters.status_rejected[type(e).__name__] += 1
             return
         assert isinstance(status, gp.MotorStatusFrame)
         check = self._rx_counters.check(frame.arbitration_id, status.counter)
         if not check.fresh:
-            self._counters["status_stale"] += 1
+            self._counters.status_stale += 1
             return
-        self._counters["status_lost"] += check.lost
-        self._counters["status_frames"] += 1
+        self._counters.status_lost += check.lost
+        self._counters.status_frames += 1
         self._hb_rx_s = now
         self._motor = status
         self._bus_back(now)  # we hear the motor stack again, so the controller is back on the bus
         self._refresh(now)
 
     def _on_error_frame(self, frame: ReceivedFrame, now: float) -> None:
-        self._counters["error_frames"] += 1
+        self._counters.error_frames += 1
         error_class = frame.arbitration_id & 0x1FFFFFFF
         if error_class & CAN_ERR_RESTARTED:
             self._bus_back(now)
         if error_class & CAN_ERR_BUSOFF:
             if not self._bus_off:
-                self._counters["bus_off_events"] += 1
+                self._counters.bus_off_events += 1
             self._bus_off = True
             self._bus_off_clear_at = math.inf
         self._error_times.append(now)
@@ -468,7 +478,7 @@ class GaitDriverCore:
 
     def on_receive_error(self, now: float) -> None:
         """The bus could not be read (the loop's reader thread hit a CanReceiveError)."""
-        self._counters["receive_errors"] += 1
+        self._counters.receive_errors += 1
         self._recv_fault_until = now + self.config.recv_fault_hold_s
         self._refresh(now)
 
@@ -509,7 +519,7 @@ class GaitDriverCore:
     def on_sent(self, out: OutgoingFrame, now: float) -> None:
         """The bus accepted ``out``."""
         self._tx_counter[out.encoded.arbitration_id] = gp.next_counter(self._counter_for(out.encoded.arbitration_id))
-        self._counters["frames_sent"][out.kind.value] += 1
+        self._counters.frames_sent[out.kind.value] += 1
         self._consecutive_failures = 0
         self._retry_at = -math.inf
         if self._send_faults and self._send_fault_clear_at == math.inf:
@@ -546,14 +556,14 @@ class GaitDriverCore:
 
     def on_send_failed(self, out: OutgoingFrame, error: CanSendError, now: float) -> None:
         """The bus refused ``out``: fault, back off (bounded), and make STOP the next frame."""
-        self._counters["send_failures"] += 1
+        self._counters.send_failures += 1
         self._consecutive_failures += 1
         fault = gp.DriverFault.TX_BUFFER_FULL if isinstance(error, CanTxBufferFullError) else gp.DriverFault.SEND_FAILED
         self._send_faults |= fault
         self._send_fault_clear_at = math.inf
         if self._consecutive_failures > self.config.max_send_retries:
             if not self._send_faults & gp.DriverFault.LINK_DOWN:
-                self._counters["link_down_events"] += 1
+                self._counters.link_down_events += 1
             self._send_faults |= gp.DriverFault.LINK_DOWN
             backoff = max(self.config.retry_max_s, 1.0 / self.config.stop_repeat_hz)
         else:
@@ -643,11 +653,11 @@ class GaitDriverCore:
             state = gp.DriverState.ACTIVE
         heartbeat_ok = not faults & gp.DriverFault.NO_HEARTBEAT
         if self._heartbeat_ok and not heartbeat_ok:
-            self._counters["heartbeat_losses"] += 1
+            self._counters.heartbeat_losses += 1
         self._heartbeat_ok = heartbeat_ok
         if state is not self._state:
             if state is gp.DriverState.DEADMAN:
-                self._counters["deadman_trips"] += 1
+                self._counters.deadman_trips += 1
             self._state = state
 
     def _stop_reason(self, state: gp.DriverState, faults: gp.DriverFault) -> gp.StopReason:
@@ -683,7 +693,7 @@ class GaitDriverCore:
     def status(self, now: float) -> DriverSnapshot:
         self._refresh(now)
         motor = self._motor
-        counters = {k: (dict(v) if isinstance(v, dict) else v) for k, v in self._counters.items()}
+        counters = self._counters.table()
         return DriverSnapshot(
             stamp_s=now,
             state=self._state.name,
@@ -702,6 +712,31 @@ class GaitDriverCore:
 
 
 # --------------------------------------------------------------------------------------------- loop
+
+
+@dataclass(frozen=True)
+class CommandEvent:
+    """An upstream command handed to :meth:`GaitDriverLoop.submit`."""
+
+    command: GaitCommandInput
+
+
+@dataclass(frozen=True)
+class FrameEvent:
+    """A frame the reader thread received."""
+
+    frame: ReceivedFrame
+
+
+@dataclass(frozen=True)
+class ReceiveErrorEvent:
+    """The reader thread could not read the bus."""
+
+    error: CanReceiveError
+
+
+DriverEvent = CommandEvent | FrameEvent | ReceiveErrorEvent
+"""What the loop thread takes from its queue, in arrival order."""
 
 
 class GaitDriverLoop:
@@ -727,13 +762,13 @@ class GaitDriverLoop:
         self._sink = status_sink
         self._status_period = 1.0 / status_rate_hz
         self._clock = clock
-        self._events: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self._events: queue.SimpleQueue[DriverEvent] = queue.SimpleQueue()
         self._lock = threading.Lock()
         self._latest: DriverSnapshot | None = None
 
     def submit(self, cmd: GaitCommandInput) -> None:
         """Hand a command to the loop (thread-safe, non-blocking)."""
-        self._events.put(("cmd", cmd))
+        self._events.put(CommandEvent(cmd))
 
     def latest_status(self) -> DriverSnapshot | None:
         with self._lock:
@@ -744,11 +779,11 @@ class GaitDriverLoop:
             try:
                 frame = self.link.recv(0.05)
             except CanReceiveError as e:
-                self._events.put(("recv_error", e))
+                self._events.put(ReceiveErrorEvent(e))
                 stop.wait(0.05)
                 continue
             if frame is not None:
-                self._events.put(("frame", frame))
+                self._events.put(FrameEvent(frame))
 
     def _send(self, out: OutgoingFrame) -> bool:
         try:
@@ -793,13 +828,13 @@ class GaitDriverLoop:
                     next_status = now + self._status_period
                 wake = min(self.core.next_deadline(now), next_status, end)
                 try:
-                    kind, payload = self._events.get(timeout=max(0.0, wake - self._clock()))
+                    event = self._events.get(timeout=max(0.0, wake - self._clock()))
                 except queue.Empty:
                     continue
                 while True:
-                    self._handle(kind, payload)
+                    self._handle(event)
                     try:
-                        kind, payload = self._events.get_nowait()
+                        event = self._events.get_nowait()
                     except queue.Empty:
                         break
         finally:
@@ -811,17 +846,18 @@ class GaitDriverLoop:
         assert status is not None
         return status
 
-    def _handle(self, kind: str, payload: Any) -> None:
+    def _handle(self, event: DriverEvent) -> None:
         now = self._clock()
-        if kind == "cmd":
-            verdict = self.core.on_command(payload, now)
-            if not verdict.accepted:
-                log.info("command seq=%s rejected: %s", getattr(payload, "seq", "?"), verdict.reason)
-        elif kind == "frame":
-            self.core.on_frame(payload, now)
-        elif kind == "recv_error":
-            self.core.on_receive_error(now)
-            log.warning("%s", payload)
+        match event:
+            case CommandEvent(command):
+                verdict = self.core.on_command(command, now)
+                if not verdict.accepted:
+                    log.info("command seq=%s rejected: %s", command.seq, verdict.reason)
+            case FrameEvent(frame):
+                self.core.on_frame(frame, now)
+            case ReceiveErrorEvent(error):
+                self.core.on_receive_error(now)
+                log.warning("%s", error)
 
     def _shutdown_stop(self) -> None:
         out = self.core.shutdown_frame()
@@ -829,71 +865,3 @@ class GaitDriverLoop:
             if self._send(out):
                 return
             time.sleep(self.core.config.retry_initial_s * 2**attempt)
-
-
-# --------------------------------------------------------------------------------------------- process
-
-
-def parse_command_line(line: str, now: float) -> GaitCommandInput:
-    """JSON {forward_mps, turn_radps, stop, seq, stamp_s?} → GaitCommandInput (stamp_s defaults to now)."""
-    obj = json.loads(line)
-    if not isinstance(obj, dict):
-        raise ValueError("command must be a JSON object")
-    return GaitCommandInput(
-        forward_mps=obj.get("forward_mps", 0.0),
-        turn_radps=obj.get("turn_radps", 0.0),
-        stop=obj.get("stop", False),
-        seq=obj["seq"],
-        stamp_s=obj.get("stamp_s", now),
-    )
-
-
-def _stdin_reader(loop: GaitDriverLoop, stream: Any) -> None:
-    for line in stream:
-        line = line.strip()
-        if not line:
-            continue
-        try:
-            loop.submit(parse_command_line(line, time.monotonic()))
-        except (ValueError, KeyError, TypeError) as e:
-            print(json.dumps({"malformed_command": str(e)}), file=sys.stderr, flush=True)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run the driver loop with JSON-lines commands on stdin and JSON-lines status on stdout."""
-    parser = argparse.ArgumentParser(prog="python -m drivers.gait_driver", description=main.__doc__)
-    add_bus_arguments(parser)
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    parser.add_argument("--timeout-s", type=float, default=None, help="deadman timeout (s)")
-    parser.add_argument("--heartbeat-timeout-s", type=float, default=None, help="motor heartbeat timeout (s)")
-    parser.add_argument("--status-rate-hz", type=float, default=10.0)
-    args = parser.parse_args(argv)
-    overrides: dict[str, Any] = {}
-    if args.timeout_s is not None:
-        overrides["timeout_s"] = args.timeout_s
-    if args.heartbeat_timeout_s is not None:
-        overrides["heartbeat_timeout_s"] = args.heartbeat_timeout_s
-    try:
-        config = GaitDriverConfig.from_mapping(overrides, source="command line")
-        link = CanLink.open(bus_config_from_args(args))
-    except (DriverConfigError, CanLinkError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-
-    def sink(status: DriverSnapshot) -> None:
-        print(json.dumps(status.to_dict()), flush=True)
-
-    loop = GaitDriverLoop(GaitDriverCore(config, time.monotonic()), link, sink, args.status_rate_hz)
-    threading.Thread(target=_stdin_reader, args=(loop, sys.stdin), name="stdin", daemon=True).start()
-    try:
-        loop.run(stop, args.duration)
-    finally:
-        link.close()
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

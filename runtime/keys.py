@@ -13,7 +13,7 @@ from __future__ import annotations
 import re
 import sys
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Generic, Literal
 
 from runtime.messages import (
     Bearings,
@@ -24,6 +24,7 @@ from runtime.messages import (
     Goal,
     GoalReply,
     Health,
+    M,
     Message,
     PoseEstimate,
     SimTruth,
@@ -95,7 +96,7 @@ Priority = Literal["real_time", "interactive_high", "data_high", "data", "data_l
 
 
 @dataclass(frozen=True)
-class Stream:
+class Stream(Generic[M]):
     """One key of the layout. ``suffix`` may contain ``{process}`` (one key per process, e.g. health).
 
     ``delivery``/``capacity``: what a subscriber keeps when it falls behind — ``ring`` keeps the newest
@@ -113,7 +114,7 @@ class Stream:
     """
 
     suffix: str
-    message: type[Message]
+    message: type[M]
     description: str
     rate_hz: float | None
     delivery: Delivery = "ring"
@@ -134,6 +135,9 @@ class Stream:
             return key(robot_id, self.suffix.format(process=check_name("process name", process)))
         return key(robot_id, self.suffix)
 
+
+AnyStream = Stream[Any]
+"""A stream of whatever message type (tables of streams)."""
 
 CAMERA_FRAME = Stream(
     "camera/frame",
@@ -231,7 +235,7 @@ HEALTH = Stream(
     priority="data_low",
 )
 
-STREAMS: tuple[Stream, ...] = (
+STREAMS: tuple[AnyStream, ...] = (
     CAMERA_FRAME,
     BEARINGS,
     POSE,
@@ -253,13 +257,13 @@ class ProcessIO:
     """
 
     description: str
-    publishes: tuple[Stream, ...] = ()
-    subscribes: tuple[Stream, ...] = ()
-    serves: tuple[Stream, ...] = ()
-    queries: tuple[Stream, ...] = ()
+    publishes: tuple[AnyStream, ...] = ()
+    subscribes: tuple[AnyStream, ...] = ()
+    serves: tuple[AnyStream, ...] = ()
+    queries: tuple[AnyStream, ...] = ()
     subscribes_all: bool = False
     watches_alive: bool = False
-    outputs: tuple[Stream, ...] = field(init=False)
+    outputs: tuple[AnyStream, ...] = field(init=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "outputs", (*self.publishes, HEALTH))
@@ -297,12 +301,12 @@ PROCESSES: dict[str, ProcessIO] = {
 """Process name → declared I/O. In simulation ``capture`` (source "sim") renders frames from ``sim/truth``."""
 
 
-def publishers_of(stream: Stream) -> list[str]:
+def publishers_of(stream: AnyStream) -> list[str]:
     """Names of the processes that publish ``stream`` (or serve it, for queryables)."""
     return [n for n, p in PROCESSES.items() if stream in p.outputs or stream in p.serves]
 
 
-def subscribers_of(stream: Stream) -> list[str]:
+def subscribers_of(stream: AnyStream) -> list[str]:
     """Names of the processes that consume ``stream`` explicitly (wildcard subscribers are listed apart)."""
     return [n for n, p in PROCESSES.items() if stream in p.subscribes or stream in p.queries]
 

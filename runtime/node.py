@@ -413,14 +413,14 @@ class Node:
 
     # -- pub/sub helpers ---------------------------------------------------------------------------------
 
-    def key(self, stream: keys.Stream) -> str:
+    def key(self, stream: keys.Stream[Any]) -> str:
         """Full key of a stream for this robot (health: this process's own key)."""
         return stream.key(self.robot_id, self.name if "{process}" in stream.suffix else None)
 
-    def publisher(self, stream: keys.Stream, *, shm: bool | None = None) -> Publisher[Any]:
+    def publisher(self, stream: keys.Stream[M], *, shm: bool | None = None) -> Publisher[M]:
         """A publisher for ``stream`` on this robot. ``shm`` defaults to the stream's flag and ``[zenoh]``."""
         use_shm = (stream.shm if shm is None else shm) and self.config.zenoh.shared_memory
-        pub: Publisher[Any] = Publisher(
+        pub: Publisher[M] = Publisher(
             self.session,
             stream,
             self.key(stream),
@@ -434,13 +434,13 @@ class Node:
 
     def subscribe(
         self,
-        stream: keys.Stream,
+        stream: keys.Stream[M],
         *,
         max_age_s: float | None = STREAM_DEFAULT,
         delivery: keys.Delivery | None = None,
         capacity: int | None = None,
         process: str | None = None,
-    ) -> Subscription[Any]:
+    ) -> Subscription[M]:
         """Subscribe to ``stream`` with its declared delivery and max age (each overridable).
 
         For ``health/{process}``, ``process`` picks one process; without it every process's health is matched.
@@ -453,7 +453,7 @@ class Node:
             )
         else:
             key_expr = stream.key(self.robot_id)
-        sub: Subscription[Any] = Subscription(
+        sub: Subscription[M] = Subscription(
             self.session,
             key_expr,
             stream.message,
@@ -497,7 +497,7 @@ class Node:
             self.counters[f"made.{tag_of(message_type)}"] += 1
         return message_type(source=self.name, epoch_ns=self.epoch_ns, seq=seq, stamp_ns=time.monotonic_ns(), **fields)
 
-    def serve(self, stream: keys.Stream, handler: Callable[[Any], Message]) -> None:
+    def serve(self, stream: keys.Stream[M], handler: Callable[[M], Message]) -> None:
         """Declare the queryable ``stream``: decode each request, reply with ``handler(request)``'s message.
 
         A request that fails validation gets an error reply naming the reason. ``handler`` runs on zenoh's
@@ -533,7 +533,7 @@ class Node:
 
         self._declared.append(self.session.declare_queryable(key, on_query))
 
-    def query(self, stream: keys.Stream, request: Message, *, timeout_s: float = 2.0) -> list[Message]:
+    def query(self, stream: keys.Stream[M], request: M, *, timeout_s: float = 2.0) -> list[Message]:
         """Send ``request`` to the queryable ``stream``; return the decoded replies (raise on error ones)."""
         if stream.reply is None:
             raise NodeError(f"{stream.suffix} is not a queryable stream")

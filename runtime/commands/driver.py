@@ -1,4 +1,9 @@
-"""``rhex-servo driver [--config FILE] [--set K=V] [--duration S]``: ``drive/command`` → CAN → ``drive/status``.
+"""``rhex-servo driver [--config FILE] [--set K=V] [--duration S] [--stdin]``: gait commands → CAN → status.
+
+The process: ``drive/command`` → CAN → ``drive/status``.
+
+``--stdin``: no zenoh — commands as JSON lines on stdin, status as JSON lines on stdout (bench tests of the
+CAN link, docs/can.md).
 
 The bus is ``[driver] can_interface/can_channel/can_port`` (on the robot: ``--set
 driver.can_interface=socketcan --set driver.can_channel=can0``). See runtime/processes/driver_node.py and
@@ -9,13 +14,36 @@ from __future__ import annotations
 
 import argparse
 
-from runtime.node import add_node_arguments, run_process
+from drivers.can_bus import CanLinkError
+from runtime.config import ConfigError, config_from_args
+from runtime.logs import StructLogger, configure_logging
+from runtime.node import EXIT_CONFIG, EXIT_ERROR, LOGGER_ROOT, add_node_arguments, run_process
 from runtime.processes import driver_node
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     add_node_arguments(parser)
+    parser.add_argument(
+        "--stdin",
+        action="store_true",
+        help="without zenoh: JSON-lines commands {forward_mps, turn_radps, stop, seq, stamp_s?} on stdin, "
+        "JSON-lines status on stdout",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    return run_process(driver_node.NAME, args, driver_node.main)
+    if not args.stdin:
+        return run_process(driver_node.NAME, args, driver_node.main)
+    configure_logging(driver_node.NAME, args.log_level or "info")
+    log = StructLogger(f"{LOGGER_ROOT}.{driver_node.NAME}")
+    if args.duration is not None and not args.duration > 0:
+        log.error("bad arguments", error=f"--duration: expected seconds > 0, got {args.duration}")
+        return EXIT_CONFIG
+    try:
+        return driver_node.run_stdin(config_from_args(args), args.duration, log)
+    except ConfigError as e:
+        log.error("bad configuration", error=str(e))
+        return EXIT_CONFIG
+    except CanLinkError as e:
+        log.error("CAN bus", error=str(e))
+        return EXIT_ERROR

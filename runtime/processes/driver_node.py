@@ -18,15 +18,20 @@ The CAN loop runs in its own thread; the main thread feeds it commands and repor
 
 from __future__ import annotations
 
+import json
 import logging
+import signal
+import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 from drivers.can_bus import CanLinkError
 from drivers.gait_driver import DriverSnapshot, FrameKind, GaitCommandInput, GaitDriverCore, GaitDriverLoop
 from runtime import keys
+from runtime.config import RobotConfig
+from runtime.logs import StructLogger
 from runtime.messages import GaitCommand
 from runtime.node import EXIT_ERROR, EXIT_OK, Node
 from runtime.processes import wiring
@@ -128,5 +133,57 @@ def main(node: Node) -> int:
     finally:
         stop.set()
         worker.join(timeout=2.0)
+        link.close()
+    return EXIT_OK
+
+
+# ------------------------------------------------------------------------------- --stdin: no zenoh
+
+
+def parse_command_line(line: str, now: float) -> GaitCommandInput:
+    """JSON ``{forward_mps, turn_radps, stop, seq, stamp_s?}`` → GaitCommandInput (``stamp_s`` defaults to now,
+    on this host's monotonic clock). The core validates types and values; here only the shape is checked."""
+    obj = json.loads(line)
+    if not isinstance(obj, dict):
+        raise ValueError("command must be a JSON object")
+    return GaitCommandInput(
+        forward_mps=obj.get("forward_mps", 0.0),
+        turn_radps=obj.get("turn_radps", 0.0),
+        stop=obj.get("stop", False),
+        seq=obj["seq"],
+        stamp_s=obj.get("stamp_s", now),
+    )
+
+
+def feed_lines(loop: GaitDriverLoop, lines: Iterable[str]) -> None:
+    """Submit each JSON line as a command; a malformed one is reported on stderr and skipped."""
+    for raw in lines:
+        line = raw.strip()
+        if not line:
+            continue
+        try:
+            loop.submit(parse_command_line(line, time.monotonic()))
+        except (ValueError, KeyError, TypeError) as e:
+            print(json.dumps({"malformed_command": str(e)}), file=sys.stderr, flush=True)
+
+
+def run_stdin(cfg: RobotConfig, duration_s: float | None, log: StructLogger) -> int:
+    """``rhex-servo driver --stdin``: the same loop and core on the ``[driver]`` bus, commands as JSON lines on
+    stdin, a DriverSnapshot as a JSON line on stdout at ``status_rate_hz`` and on each state change; STOP
+    (SHUTDOWN) on exit (SIGINT/SIGTERM, ``--duration``)."""
+    link = wiring.open_can_link(cfg, log)  # ConfigError / CanLinkError: reported by the caller
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+
+    def sink(status: DriverSnapshot) -> None:
+        print(json.dumps(status.to_dict()), flush=True)
+
+    core = GaitDriverCore(wiring.gait_driver_config(cfg), time.monotonic())
+    loop = GaitDriverLoop(core, link, sink, cfg.driver.status_rate_hz)
+    threading.Thread(target=feed_lines, args=(loop, sys.stdin), name="stdin", daemon=True).start()
+    try:
+        loop.run(stop, duration_s)
+    finally:
         link.close()
     return EXIT_OK

@@ -1,9 +1,10 @@
 """Driver and motor-stack twin as two OS processes on a real python-can bus, watched by a sniffer.
 
 The bus is vcan0 (socketcan) where the kernel has it, else python-can's udp_multicast inside the private
-network namespace that tests/conftest.py re-executes the session in. Commands reach the driver process as
-JSON lines on its stdin; the twin prints its ground truth as JSON lines; a third bus object in this process
-records every frame with its arrival time on this host's monotonic clock (shared by all processes).
+network namespace that tests/conftest.py re-executes the session in. Commands reach the driver process
+(``rhex-servo driver --stdin``) as JSON lines on its stdin; the twin prints its ground truth as JSON lines;
+a third bus object in this process records every frame with its arrival time on this host's monotonic clock
+(shared by all processes).
 """
 
 from __future__ import annotations
@@ -22,15 +23,16 @@ import pytest
 
 from drivers import gait_protocol as gp
 from drivers.can_bus import CanBusConfig, ReceivedFrame, bus_config_to_args
-from drivers.gait_driver import GaitDriverConfig
 from runtime import netns
+from runtime.config import load_config
 from sim_backend.motor_stack import MotorStackConfig
 from tests.fixtures.can_bus import REPO_ROOT, BusSniffer, ChildProcess
 
 pytestmark = pytest.mark.integration
 
 DBC_PATH = REPO_ROOT / "drivers" / "rhex_gait.dbc"
-DEADMAN_S = GaitDriverConfig().timeout_s
+DRIVER_CFG = load_config(None).driver  # the embedded [driver] the --stdin driver runs with
+DEADMAN_S = DRIVER_CFG.deadman_timeout_s
 WATCHDOG_S = MotorStackConfig().watchdog_s
 TRIALS = 20
 
@@ -95,12 +97,20 @@ class Commander:
         return last
 
 
+def driver_bus_settings(bus: CanBusConfig) -> list[str]:
+    """``--set driver.can_*`` for the test bus (the driver takes its bus from ``[driver]``, as on the robot)."""
+    settings = [f"driver.can_interface={bus.interface}", f"driver.can_channel={bus.channel}"]
+    if "port" in bus.options:
+        settings.append(f"driver.can_port={bus.options['port']}")
+    return [arg for s in settings for arg in ("--set", s)]
+
+
 def start_pair(
     spawn: Callable[..., ChildProcess], bus: CanBusConfig, sniffer: BusSniffer
 ) -> tuple[ChildProcess, ChildProcess]:
     bus_args = bus_config_to_args(bus)
     twin = spawn("sim_backend.motor_stack", *bus_args, "--duration", "60", "--seed", "3")
-    driver = spawn("drivers.gait_driver", *bus_args, "--duration", "60", stdin=True)
+    driver = spawn("runtime.cli", "driver", "--stdin", *driver_bus_settings(bus), "--duration", "60", stdin=True)
     # both are up when the twin's MOTOR_STATUS and the driver's DRIVER_HEARTBEAT are on the bus
     for name, arbitration_id, child in (
         ("twin", gp.MOTOR_STATUS_ID, twin),
@@ -261,7 +271,7 @@ def test_driver_stops_the_robot_when_the_motor_stack_heartbeat_is_lost(
     last_hb = [f for f in can_sniffer.snapshot() if f.arbitration_id == gp.MOTOR_STATUS_ID][-1]
     print(
         f"\nmotor stack killed: STOP (HEARTBEAT_LOST) {1e3 * (lost.received_s - last_hb.received_s):.0f} ms "
-        f"after its last MOTOR_STATUS (heartbeat_timeout_s={GaitDriverConfig().heartbeat_timeout_s})"
+        f"after its last MOTOR_STATUS (heartbeat_timeout_s={DRIVER_CFG.heartbeat_timeout_s})"
     )
     assert lost.received_s < t_stream_end  # while commands were still arriving
     assert not [f for f in can_sniffer.snapshot() if is_gait_cmd(f) and f.received_s > lost.received_s]
