@@ -50,11 +50,19 @@ import tempfile
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import msgspec
+
+if TYPE_CHECKING:
+    from cantools.database.can import Database
+
+    from runtime.messages import Message
+
+_M = TypeVar("_M", bound="Message")
 
 REPO = Path(__file__).resolve().parents[1]
 GOALS = ((0.0, -1.6, 0.0), (0.2, -2.5, 0.1))
@@ -160,6 +168,16 @@ def match_can(
     return out
 
 
+def _gait_cmd_signals(db: Database, data: bytes) -> tuple[float, float, float]:
+    """GAIT_CMD's mode, forward speed and turn rate as the DBC decodes them (no CRC or range checks)."""
+    signals = db.decode_message(0x100, data, decode_choices=False)
+    assert isinstance(signals, dict)  # a plain message (not a container) decodes to its signals
+    mode, forward, turn = (signals[f"GAIT_CMD_{name}"] for name in ("Mode", "ForwardSpeed", "TurnRate"))
+    # decode_choices=False: every signal is a number
+    assert isinstance(mode, int | float) and isinstance(forward, int | float) and isinstance(turn, int | float)
+    return mode, forward, turn
+
+
 def measure(
     rate_hz: float,
     seconds: float,
@@ -173,7 +191,7 @@ def measure(
     from drivers.can_bus import CanLink
     from runtime import keys, netns
     from runtime.config import default_config, load_config
-    from runtime.launcher import free_tcp_port, free_udp_port
+    from runtime.launch.plan import free_tcp_port, free_udp_port
     from runtime.messages import Bearings, ControllerState, GaitCommand, Goal, GoalReply, PoseEstimate, decode, encode
     from runtime.session import open_session
 
@@ -194,15 +212,15 @@ def measure(
             # the frame reached the bus, whenever this sniffer thread gets to run
             t = round(f.timestamp_s * 1e9) - offset_ns if f.timestamp_s > 0 else time.monotonic_ns()
             try:
-                d = gp.database().decode_message(0x100, f.data, decode_choices=False)
+                mode_signal, forward_signal, turn_signal = _gait_cmd_signals(gp.database(), f.data)
             except Exception:  # a frame we cannot decode is not a latency sample
                 continue
             can_frames.append(
                 (
                     t,
-                    int(d["GAIT_CMD_Mode"]),
-                    round(d["GAIT_CMD_ForwardSpeed"] * 1000),
-                    round(d["GAIT_CMD_TurnRate"] * 1000),
+                    int(mode_signal),
+                    round(forward_signal * 1000),
+                    round(turn_signal * 1000),
                 )
             )
 
@@ -232,7 +250,7 @@ def measure(
     mode = {"value": "", "goals": 0}
     recording = threading.Event()
 
-    def on(kind: type, store: Any) -> Any:
+    def on(kind: type[_M], store: Callable[[_M], None]) -> Callable[[Any], None]:
         def cb(sample: Any) -> None:
             if not recording.is_set():
                 if kind is ControllerState:
@@ -297,8 +315,8 @@ def measure(
         time.sleep(0.3)  # the last CAN frames
     finally:
         for s in subs:
-            s.undeclare()
-        session.close()
+            s.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub leaves undeclare() unannotated
+        session.close()  # type: ignore[no-untyped-call]  # zenoh stub leaves Session.close() unannotated
         if up.poll() is None:
             os.kill(up.pid, signal.SIGTERM)
             try:
@@ -374,7 +392,7 @@ def print_table(results: list[RateResult]) -> None:
             else:
                 cells.append("—")
         print(f"| {h} | " + " | ".join(cells) + " |")
-    rows = [
+    rows: list[tuple[str, Callable[[RateResult], str]]] = [
         ("frames/s through vision", lambda r: f"{r.frames / r.seconds:.1f}"),
         ("poses/s", lambda r: f"{r.poses / r.seconds:.1f}"),
         ("commands/s", lambda r: f"{r.commands / r.seconds:.1f}"),

@@ -145,15 +145,15 @@ def print_table(fault: str, trials: list[DeadmanTrial], deadman_s: float) -> Non
     gaits = {v: speeds.count(v) for v in speeds}
     print(f"settled gait at the fault (m/s: trials): {gaits}; walking GAIT_CMD after the STOP: "
           f"{sum(t.walk_frames_after_stop for t in trials)}; driver states: {sorted({t.driver_state for t in trials})}")
-    for v in sorted(gaits):
-        still = [t.command_to_still_s for t in trials if abs(round(t.speed_at_fault_mps, 1)) == v]
-        print(f"  from {v:.1f} m/s: last valid GaitCommand -> body still median "
+    for speed in sorted(gaits):
+        still = [t.command_to_still_s for t in trials if abs(round(t.speed_at_fault_mps, 1)) == speed]
+        print(f"  from {speed:.1f} m/s: last valid GaitCommand -> body still median "
               f"{statistics.median(still) * 1e3:.0f} ms, max {max(still) * 1e3:.0f} ms (n={len(still)})")
 
 
 def run_bench(trials: int, faults: list[str], deadman_s: float | None, workdir: Path) -> dict[str, object]:
     from runtime import netns
-    from runtime.launcher import free_udp_port
+    from runtime.launch.plan import free_udp_port
 
     can = netns.can_test_bus_config(port=free_udp_port())
     overrides = () if deadman_s is None else (f"driver.deadman_timeout_s={deadman_s}",)

@@ -440,10 +440,12 @@ class Node:
         delivery: keys.Delivery | None = None,
         capacity: int | None = None,
         process: str | None = None,
+        on_arrival: Callable[[], None] | None = None,
     ) -> Subscription[M]:
         """Subscribe to ``stream`` with its declared delivery and max age (each overridable).
 
         For ``health/{process}``, ``process`` picks one process; without it every process's health is matched.
+        ``on_arrival`` is called on zenoh's thread after each sample is buffered (to wake an event loop).
         """
         if "{process}" in stream.suffix:
             key_expr = (
@@ -463,6 +465,7 @@ class Node:
             label=stream.suffix.split("/{")[0],
             log=self.log,
             running=lambda: self.running,
+            on_arrival=on_arrival,
         )
         self._subscriptions.append(sub)
         return sub

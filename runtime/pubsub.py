@@ -39,6 +39,13 @@ _CONGESTION = {
 }
 
 
+def _is_matched(entity: zenoh.Publisher | zenoh.Querier) -> bool:
+    """``entity.matching_status.matching``: whether a subscriber (a querier: a queryable) matches now."""
+    # zenoh's stub declares the property as ``bool``; at run time it is a MatchingStatus (always truthy)
+    status: zenoh.MatchingStatus = entity.matching_status  # type: ignore[assignment]
+    return status.matching
+
+
 def wait_matched(entity: zenoh.Publisher | zenoh.Querier, timeout_s: float, what: str | None = None) -> None:
     """Return once a raw zenoh publisher has a matching subscriber (a querier: a matching queryable), or raise
     TimeoutError after ``timeout_s``.
@@ -55,14 +62,14 @@ def wait_matched(entity: zenoh.Publisher | zenoh.Querier, timeout_s: float, what
 
     listener = entity.declare_matching_listener(on_status)
     try:
-        if entity.matching_status.matching:
+        if _is_matched(entity):
             matched.set()
         if not matched.wait(timeout_s):
             kind = "queryable" if isinstance(entity, zenoh.Querier) else "subscriber"
             awaited = f" ({what})" if what else ""
             raise TimeoutError(f"no {kind}{awaited} matched {entity.key_expr} within {timeout_s:g} s")
     finally:
-        listener.undeclare()
+        listener.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub leaves undeclare() unannotated
 
 
 class Publisher(Generic[M]):
@@ -81,7 +88,7 @@ class Publisher(Generic[M]):
     def __init__(
         self,
         session: zenoh.Session,
-        stream: keys.Stream,
+        stream: keys.Stream[M],
         key: str,
         *,
         source: str,
@@ -110,7 +117,7 @@ class Publisher(Generic[M]):
     @property
     def matching(self) -> bool:
         """Whether this session knows of at least one subscriber matching the key (its own ones included)."""
-        return bool(self._pub.matching_status.matching)
+        return _is_matched(self._pub)
 
     def wait_matched(self, timeout_s: float, what: str | None = None) -> None:
         """Return once a subscriber matches the key; TimeoutError naming the key (and ``what``) after ``timeout_s``."""
@@ -171,7 +178,7 @@ class Publisher(Generic[M]):
 
     def close(self) -> None:
         try:
-            self._pub.undeclare()
+            self._pub.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub leaves undeclare() unannotated
         except zenoh.ZError:
             pass
 
@@ -181,7 +188,8 @@ class Subscription(Generic[M]):
 
     ``delivery="ring"`` keeps the newest ``capacity`` samples (older ones are dropped and counted as
     ``overwritten``); ``"fifo"`` keeps up to ``capacity`` in arrival order and drops (and counts as
-    ``overflow``) what arrives while full. Use one consuming thread per subscription.
+    ``overflow``) what arrives while full. Use one consuming thread per subscription. ``on_arrival`` is
+    called (on zenoh's callback thread) after each sample is buffered.
     """
 
     def __init__(
@@ -196,11 +204,13 @@ class Subscription(Generic[M]):
         label: str,
         log: StructLogger,
         running: Callable[[], bool] = lambda: True,
+        on_arrival: Callable[[], None] | None = None,
     ) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity}")
         self.log = log
         self._running = running
+        self._on_arrival = on_arrival
         self.key_expr = key_expr
         self.label = label
         self.delivery = delivery
@@ -230,6 +240,8 @@ class Subscription(Generic[M]):
                     return
             self._buf.append(item)
             self._cond.notify()
+        if self._on_arrival is not None:  # e.g. wake a loop that sleeps on a selector (runtime.launch.events)
+            self._on_arrival()
 
     def _take(self, timeout_s: float | None) -> tuple[str, bytes] | None:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
@@ -331,7 +343,7 @@ class Subscription(Generic[M]):
             self._closed = True
             self._cond.notify_all()
         try:
-            self._sub.undeclare()
+            self._sub.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub leaves undeclare() unannotated
         except zenoh.ZError:
             pass
 

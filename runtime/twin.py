@@ -19,7 +19,7 @@ supervisor         ``control.supervisor_core.SupervisorCore`` (stepped on each p
                    periods without one, as the process loop does)
 driver             ``drivers.gait_driver.GaitDriverCore`` (deadman, rate limit, refresh, heartbeat),
                    polled at its own deadlines as ``GaitDriverLoop`` does
-outcome            ``runtime.launcher.OutcomeTracker`` (the same verdict ``up`` prints)
+outcome            ``runtime.launch.outcome.OutcomeTracker`` (the same verdict ``up`` prints)
 =================  =====================================================================================
 
 Between stages every message is encoded and decoded (``runtime.messages``) and passes the same per-stream
@@ -46,7 +46,7 @@ from drivers.can_bus import ReceivedFrame
 from drivers.gait_driver import GaitDriverCore
 from runtime import keys
 from runtime.config import RobotConfig
-from runtime.launcher import SETTLE_S, Outcome, OutcomeTracker
+from runtime.launch.outcome import SETTLE_S, Outcome, OutcomeTracker
 from runtime.messages import (
     Bearings,
     ControllerState,
@@ -242,7 +242,9 @@ class Twin:
         self._queue: list[tuple[int, int, Callable[[], None]]] = []
         self._order = itertools.count()
         clock = self.clock
-        goal = tuple(cfg.supervisor.goal) if goal is None else goal  # type: ignore[assignment]
+        if goal is None:
+            goal_x, goal_y, goal_theta = cfg.supervisor.goal
+            goal = (goal_x, goal_y, goal_theta)
         self.goal = goal
         # the robot and its motor stack (sim-robot)
         model_cfg = wiring.robot_model_config(cfg)
@@ -412,7 +414,11 @@ class Twin:
             self.driver.on_sent(out, now)
             self.can_frames += 1
             frame = ReceivedFrame(out.encoded.arbitration_id, out.encoded.data)
-            self.after(self.lat.driver_s + self.lat.can_s, lambda f=frame: self.motor.on_frame(f, self.t_s))
+
+            def deliver(f: ReceivedFrame = frame) -> None:
+                self.motor.on_frame(f, self.t_s)
+
+            self.after(self.lat.driver_s + self.lat.can_s, deliver)
         wake = round(self.driver.next_deadline(now) * 1e9)
         if wake > self.now and (self._driver_timer_at is None or wake < self._driver_timer_at
                                 or self._driver_timer_at <= self.now):  # fmt: skip

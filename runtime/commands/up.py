@@ -2,7 +2,8 @@
 
 ``--sim`` runs the simulated robot (sim-robot renders the camera and listens on the CAN bus where RHex's
 motor stack would); without it the graph drives real hardware (capture from ``[capture]``, the CAN bus of
-``[driver]``). See runtime/launcher.py and docs/operations.md.
+``[driver]``). See runtime/launcher.py (the supervision loop), runtime/launch/ (process table, plan,
+children, events, outcome) and docs/operations.md.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import argparse
 
 from runtime import launcher
 from runtime.config import add_config_arguments
+from runtime.launch import plan
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -27,9 +29,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--duration",
         type=float,
-        default=launcher.DEFAULT_DURATION_S,
+        default=plan.DEFAULT_DURATION_S,
         metavar="S",
-        help=f"give up after S seconds from the goal being set (default {launcher.DEFAULT_DURATION_S:g})",
+        help=f"give up after S seconds from the goal being set (default {plan.DEFAULT_DURATION_S:g})",
     )
     parser.add_argument(
         "--keep-running",

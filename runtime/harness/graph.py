@@ -49,6 +49,7 @@ from drivers.can_bus import CanBusConfig, ReceivedFrame
 from runtime import keys
 from runtime.harness.can_sniffer import BusSniffer
 from runtime.harness.children import Child, HarnessError, free_port, hermetic_config_text, start_process
+from runtime.launch import table
 from runtime.messages import (
     ControllerState,
     DriverStatus,
@@ -68,15 +69,10 @@ FAR_GOAL = (0.0, -2.6, 0.0)
 """:meth:`Graph.keep_walking` sends the robot back and forth between GOAL and FAR_GOAL (backwards, facing the
 landmark), so trials never run out of scene."""
 
-PROCESSES = ("sim_robot", "driver", "capture", "vision", "pose", "supervisor")
-COMMANDS: dict[str, tuple[str, ...]] = {
-    "sim_robot": ("sim-robot",),
-    "driver": ("driver",),
-    "capture": ("capture", "--source", "sim"),
-    "vision": ("vision",),
-    "pose": ("pose",),
-    "supervisor": ("supervisor",),
-}
+_SIM_GRAPH = [e for e in table.entries(sim=True, telemetry=False) if e.name != "router"]  # the router: its own
+PROCESSES = tuple(e.name for e in _SIM_GRAPH)
+COMMANDS: dict[str, tuple[str, ...]] = {e.name: (e.command, *e.sim_args) for e in _SIM_GRAPH}
+"""Each process's ``rhex-servo`` command line, from the launcher's process table (``--idle``: :class:`GraphSpec`)."""
 FAULTS = ("enobufs", "mute-status", "occlude")
 FAULT_ON, FAULT_OFF = signal.SIGUSR1, signal.SIGUSR2
 READY_TIMEOUT_S = 60.0
@@ -116,7 +112,7 @@ def is_walk_cmd(f: ReceivedFrame) -> bool:
     if not is_gait_cmd(f):
         return False
     frame = gp.decode(f.arbitration_id, f.data)
-    return frame.mode is gp.GaitMode.WALK  # type: ignore[union-attr]
+    return isinstance(frame, gp.GaitCommandFrame) and frame.mode is gp.GaitMode.WALK
 
 
 def motor_state(f: ReceivedFrame) -> gp.MotorState | None:
@@ -124,9 +120,11 @@ def motor_state(f: ReceivedFrame) -> gp.MotorState | None:
     if f.is_error_frame or f.arbitration_id != gp.MOTOR_STATUS_ID:
         return None
     try:
-        return gp.decode(f.arbitration_id, f.data).state  # type: ignore[union-attr]
+        frame = gp.decode(f.arbitration_id, f.data)
     except gp.ProtocolError:
         return None
+    assert isinstance(frame, gp.MotorStatusFrame)  # MOTOR_STATUS_ID always decodes to one
+    return frame.state
 
 
 def from_driver(f: ReceivedFrame) -> bool:
@@ -450,8 +448,7 @@ class Graph:
             with contextlib.suppress(Exception):
                 self.procs[name].signal(signal.SIGCONT)
         self.paused.clear()
-        order = {n: i for i, n in enumerate(("supervisor", "pose", "vision", "capture", "driver", "sim_robot"))}
-        for c in sorted(self.started, key=lambda c: order.get(c.name, 99)):
+        for c in sorted(self.started, key=lambda c: table.stop_rank(c.name)):
             with contextlib.suppress(Exception):
                 c.stop(timeout_s=5.0)
             with contextlib.suppress(Exception):
@@ -474,10 +471,10 @@ class Graph:
 
     # -- goals and waiting
 
-    def set_goal(self, pose: Sequence[float], timeout_s: float = 5.0) -> GoalReply:
+    def set_goal(self, pose: tuple[float, float, float], timeout_s: float = 5.0) -> GoalReply:
         """Query ``control/goal`` with a pose goal (as ``rhex-servo goal`` does); the supervisor's reply."""
         now = time.monotonic_ns()
-        request = Goal(source="goal", epoch_ns=now, seq=1, stamp_ns=now, kind="pose", pose=tuple(pose))
+        request = Goal(source="goal", epoch_ns=now, seq=1, stamp_ns=now, kind="pose", pose=pose)
         key = keys.GOAL.key(self.spec.robot_id)
         deadline = time.monotonic() + timeout_s
         querier = self.session.declare_querier(key)  # only to learn when the supervisor's queryable is known
@@ -525,8 +522,11 @@ class Graph:
                 reply = self.set_goal(other)
                 if not reply.accepted:
                     raise GraphError(f"goal {other} refused: {reply.reason}")
-                self.state.wait_for(lambda m, g=other: m.goal is not None and tuple(m.goal) == g, 3.0,
-                                    what=f"the supervisor adopting the goal {other}")
+
+                def adopted(m: ControllerState, g: tuple[float, float, float] = other) -> bool:
+                    return m.goal is not None and tuple(m.goal) == g
+
+                self.state.wait_for(adopted, 3.0, what=f"the supervisor adopting the goal {other}")
                 continue
             fast = min_speed_mps is None or abs(t.forward_mps) >= min_speed_mps
             if fast and steady_s > 0:
@@ -626,7 +626,7 @@ def _wrap_can(fault: str) -> None:
         link = original(cfg, log)
         return FaultyLink(link.bus, link.description)
 
-    wiring.open_can_link = open_faulty  # type: ignore[assignment]
+    wiring.open_can_link = open_faulty
 
 
 def _wrap_renderer(beacons: tuple[int, ...]) -> None:
@@ -659,7 +659,7 @@ def _wrap_renderer(beacons: tuple[int, ...]) -> None:
         build = original(cfg)
         return lambda: OccludedRenderer(build())
 
-    wiring.renderer_factory = factory  # type: ignore[assignment]
+    wiring.renderer_factory = factory
 
 
 def inject_main(argv: Sequence[str]) -> int:

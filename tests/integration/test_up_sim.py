@@ -152,7 +152,7 @@ def up_args(*argv: str) -> argparse.Namespace:
 
 
 def test_plan_of_a_simulated_run(tmp_path: Path) -> None:
-    from runtime.launcher import plan_run
+    from runtime.launch.plan import plan_run
 
     plan = plan_run(
         up_args("--sim", "--headless", "--start", "0.1", "-2.5", "0.05", "--goal", "0", "-1.7", "0"), tmp_path
@@ -171,7 +171,7 @@ def test_plan_of_a_simulated_run(tmp_path: Path) -> None:
 
 
 def test_plan_refuses_a_bad_configuration_naming_the_field(tmp_path: Path) -> None:
-    from runtime.launcher import EXIT_CONFIG, LaunchError, plan_run
+    from runtime.launch.plan import EXIT_CONFIG, LaunchError, plan_run
 
     with pytest.raises(LaunchError, match=r"supervisor\.beta: expected float > 0.0, got -1") as e:
         plan_run(up_args("--sim", "--headless", "--set", "supervisor.beta=-1"), tmp_path)
@@ -179,7 +179,7 @@ def test_plan_refuses_a_bad_configuration_naming_the_field(tmp_path: Path) -> No
 
 
 def test_outcome_from_truth_and_controller_state() -> None:
-    from runtime.launcher import OutcomeTracker
+    from runtime.launch.outcome import OutcomeTracker
     from runtime.messages import ControllerState, SimTruth
 
     def truth(k: int, x: float, y: float, th: float, visible: bool = True) -> SimTruth:
