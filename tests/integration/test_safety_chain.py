@@ -445,7 +445,7 @@ def test_hostile_input_on_every_subscribed_key_crashes_nothing_and_never_drives(
                     graph.session.put(stream.key(ROBOT), payload)
                     sent += 1
             time.sleep(0.05)
-        time.sleep(0.3)
+        time.sleep(0.3)  # the attack's aftermath (the condition under test): still nothing walks 0.3 s later
         no_walking_between(graph, mark, stop.received_s, time.monotonic())
         assert not graph.exited(), f"a process died under hostile input: {graph.exited()}"
         print(f"\nhostile input: {sent} payloads on {len(streams)} keys in {time.monotonic() - t0:.1f} s; "

@@ -640,9 +640,10 @@ def virtual_rig() -> Any:
 def test_loop_drives_the_twin_and_its_deadman_stops_it(virtual_rig: Any) -> None:
     loop, twin, sniffer, statuses, stop, threads = virtual_rig
     assert sniffer.wait(lambda f: isinstance(f, gp.StopFrame), 2.0) is not None  # startup STOP
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline and (loop.latest_status() is None or loop.latest_status().state == "FAULT"):
         time.sleep(0.01)  # wait for the twin's heartbeat
+    assert loop.latest_status() is not None and loop.latest_status().state != "FAULT", "never heard the twin"
     t0 = time.monotonic()
     seq = 0
     while time.monotonic() - t0 < 0.6:
@@ -654,7 +655,9 @@ def test_loop_drives_the_twin_and_its_deadman_stops_it(virtual_rig: Any) -> None
     assert t_stop is not None, "no DEADMAN STOP on the bus"
     truth = twin.latest_truth()
     assert truth is not None and truth.robot.y_m > 0.05 and abs(truth.robot.x_m) < 1e-6
-    time.sleep(0.3)
+    deadline = time.monotonic() + 5.0
+    while twin.core.state is not gp.MotorState.STOPPED and time.monotonic() < deadline:
+        time.sleep(0.01)  # the twin obeys the STOP it received
     assert twin.core.state is gp.MotorState.STOPPED
     stop.set()
     for t in threads:
