@@ -596,16 +596,9 @@ def add_node_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run_process(
-    name: str,
-    args: argparse.Namespace,
-    main: Callable[[Node], int | None],
-    **node_options: Any,
-) -> int:
-    """Load the configuration, run ``main(node)`` inside a :class:`Node`, and return the exit code.
-
-    Configuration errors → :data:`EXIT_CONFIG` with the error logged; no router → :data:`EXIT_NO_ROUTER`.
-    """
+def process_config(name: str, args: argparse.Namespace) -> tuple[RobotConfig, StructLogger] | int:
+    """A process's logging, ``--duration`` check and configuration: ``(cfg, log)``, or :data:`EXIT_CONFIG`
+    (logged) for a bad one. Logging starts at ``--log-level`` (else info), then ``[runtime] log_level``."""
     level = getattr(args, "log_level", None)
     configure_logging(name, level or "info")
     log = StructLogger(f"{LOGGER_ROOT}.{name}")
@@ -620,6 +613,24 @@ def run_process(
         return EXIT_CONFIG
     if level is None:
         configure_logging(name, cfg.runtime.log_level)
+    return cfg, log
+
+
+def run_process(
+    name: str,
+    args: argparse.Namespace,
+    main: Callable[[Node], int | None],
+    **node_options: Any,
+) -> int:
+    """Load the configuration, run ``main(node)`` inside a :class:`Node`, and return the exit code.
+
+    Configuration errors → :data:`EXIT_CONFIG` with the error logged; no router → :data:`EXIT_NO_ROUTER`.
+    """
+    loaded = process_config(name, args)
+    if isinstance(loaded, int):
+        return loaded
+    cfg, log = loaded
+    duration = getattr(args, "duration", None)
     sources = tuple([args.config] if getattr(args, "config", None) else []) + tuple(
         f"--set {o}" for o in getattr(args, "overrides", []) or []
     )

@@ -15,9 +15,8 @@ from __future__ import annotations
 import argparse
 
 from drivers.can_bus import CanLinkError
-from runtime.config import ConfigError, config_from_args
-from runtime.logs import StructLogger, configure_logging
-from runtime.node import EXIT_CONFIG, EXIT_ERROR, LOGGER_ROOT, add_node_arguments, run_process
+from runtime.config import ConfigError
+from runtime.node import EXIT_CONFIG, EXIT_ERROR, add_node_arguments, process_config, run_process
 from runtime.processes import driver_node
 
 
@@ -34,13 +33,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not args.stdin:
         return run_process(driver_node.NAME, args, driver_node.main)
-    configure_logging(driver_node.NAME, args.log_level or "info")
-    log = StructLogger(f"{LOGGER_ROOT}.{driver_node.NAME}")
-    if args.duration is not None and not args.duration > 0:
-        log.error("bad arguments", error=f"--duration: expected seconds > 0, got {args.duration}")
-        return EXIT_CONFIG
+    loaded = process_config(driver_node.NAME, args)
+    if isinstance(loaded, int):
+        return loaded
+    cfg, log = loaded
     try:
-        return driver_node.run_stdin(config_from_args(args), args.duration, log)
+        return driver_node.run_stdin(cfg, args.duration, log)
     except ConfigError as e:
         log.error("bad configuration", error=str(e))
         return EXIT_CONFIG
