@@ -40,6 +40,8 @@ class DeadmanTrial:
     """One supervisor fault. Times in s; ``*_to_*`` are intervals on the shared monotonic clock."""
 
     fault: str  # "kill" (SIGKILL) or "hang" (SIGSTOP)
+    fault_to_stop_s: float
+    """the signal sent → STOP (DEADMAN) on the bus (kill: the driver saw the supervisor's liveliness vanish)"""
     command_to_stop_s: float
     """last valid GaitCommand (the last one the driver took, by its stamp) → STOP (DEADMAN) on the bus"""
     published_to_stop_s: float
@@ -55,8 +57,15 @@ class DeadmanTrial:
     """walking GAIT_CMD frames on the bus between the STOP and the recovery (must be 0)"""
     driver_state: str
     """DriverStatus state reported after the fault (``deadman``)"""
+    upstream_losses: int
+    """times the driver saw the supervisor's liveliness vanish during the trial (kill: 1, hang: 0)"""
     recovery_s: float
     """SIGCONT / start of the new supervisor process → the robot walks under control again"""
+
+
+def _upstream_losses(graph: Graph) -> int:
+    latest = graph.status.latest()
+    return 0 if latest is None else int(latest.counters.get("upstream_losses", 0))
 
 
 def deadman_trial(graph: Graph, fault: str, timeout_s: float = 5.0) -> DeadmanTrial:
@@ -64,6 +73,7 @@ def deadman_trial(graph: Graph, fault: str, timeout_s: float = 5.0) -> DeadmanTr
     if fault not in ("kill", "hang"):
         raise ValueError(f"fault must be 'kill' or 'hang', got {fault!r}")
     walking = graph.keep_walking(min_speed_mps=0.08, steady_s=0.3)
+    losses_before = _upstream_losses(graph)
     mark = graph.bus_mark()
     t_fault = graph.kill("supervisor") if fault == "kill" else graph.pause("supervisor")
     try:
@@ -88,6 +98,7 @@ def deadman_trial(graph: Graph, fault: str, timeout_s: float = 5.0) -> DeadmanTr
         taken = [m for m in before if m.epoch_ns == epoch and m.seq == status.last_command_seq]
         last_cmd = (taken[-1] if taken else max(before, key=lambda m: m.stamp_ns)).stamp_ns / 1e9
         last_published = max(m.stamp_ns for m in before) / 1e9
+        losses = _upstream_losses(graph) - losses_before
     finally:
         t_back = time.monotonic()
         if fault == "hang":
@@ -98,6 +109,7 @@ def deadman_trial(graph: Graph, fault: str, timeout_s: float = 5.0) -> DeadmanTr
     walk_after = [f for f in graph.bus_frames(mark) if stop.received_s < f.received_s < t_back and is_walk_cmd(f)]
     return DeadmanTrial(
         fault=fault,
+        fault_to_stop_s=stop.received_s - t_fault,
         command_to_stop_s=stop.received_s - last_cmd,
         published_to_stop_s=stop.received_s - last_published,
         gait_frame_to_stop_s=stop.received_s - max(gait),
@@ -106,6 +118,7 @@ def deadman_trial(graph: Graph, fault: str, timeout_s: float = 5.0) -> DeadmanTr
         speed_at_fault_mps=walking.forward_mps,
         walk_frames_after_stop=len(walk_after),
         driver_state=status.state,
+        upstream_losses=losses,
         recovery_s=time.monotonic() - t_back,
     )
 
@@ -113,8 +126,8 @@ def deadman_trial(graph: Graph, fault: str, timeout_s: float = 5.0) -> DeadmanTr
 def summary(trials: list[DeadmanTrial]) -> dict[str, dict[str, float]]:
     """Median and max (ms) of each interval over the trials."""
     out: dict[str, dict[str, float]] = {}
-    names = ("command_to_stop_s", "published_to_stop_s", "gait_frame_to_stop_s", "stop_to_motor_stopped_s",
-             "command_to_still_s", "recovery_s")
+    names = ("fault_to_stop_s", "command_to_stop_s", "published_to_stop_s", "gait_frame_to_stop_s",
+             "stop_to_motor_stopped_s", "command_to_still_s", "recovery_s")
     for name in names:
         values = [getattr(t, name) for t in trials]
         out[name.removesuffix("_s") + "_ms"] = {
@@ -131,6 +144,7 @@ def print_table(fault: str, trials: list[DeadmanTrial], deadman_s: float) -> Non
     print(f"\n{label}: {len(trials)} trials, [driver] deadman_timeout_s = {deadman_s}")
     print(f"{'interval':<52} {'median':>9} {'max':>9} {'min':>9}")
     names = {
+        "fault_to_stop_ms": "signal sent -> STOP (DEADMAN) on bus",
         "command_to_stop_ms": "last valid GaitCommand -> STOP (DEADMAN) on bus",
         "published_to_stop_ms": "last GaitCommand published -> STOP (DEADMAN)",
         "gait_frame_to_stop_ms": "last GAIT_CMD frame on bus -> STOP (DEADMAN)",
@@ -144,7 +158,8 @@ def print_table(fault: str, trials: list[DeadmanTrial], deadman_s: float) -> Non
     speeds = sorted(abs(round(t.speed_at_fault_mps, 1)) for t in trials)
     gaits = {v: speeds.count(v) for v in speeds}
     print(f"settled gait at the fault (m/s: trials): {gaits}; walking GAIT_CMD after the STOP: "
-          f"{sum(t.walk_frames_after_stop for t in trials)}; driver states: {sorted({t.driver_state for t in trials})}")
+          f"{sum(t.walk_frames_after_stop for t in trials)}; driver states: {sorted({t.driver_state for t in trials})}"
+          f"; supervisor liveliness lost (seen by the driver): {sum(t.upstream_losses for t in trials)}")
     for speed in sorted(gaits):
         still = [t.command_to_still_s for t in trials if abs(round(t.speed_at_fault_mps, 1)) == speed]
         print(f"  from {speed:.1f} m/s: last valid GaitCommand -> body still median "
@@ -179,7 +194,7 @@ def run_bench(trials: int, faults: list[str], deadman_s: float | None, workdir: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bench.safety", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="rhex-servo bench safety", description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=20, help="trials per fault (default 20)")
     parser.add_argument("--fault", choices=("kill", "hang", "both"), default="both")
     parser.add_argument("--deadman-timeout-s", type=float, default=None,
@@ -193,7 +208,8 @@ def main(argv: list[str] | None = None) -> int:
         if not support.available:
             print(f"bench.safety: no CAN test bus: {support.reason}", file=sys.stderr)
             return 2
-        argv_full = netns.private_netns_argv([sys.executable, "-m", "bench.safety", *(argv or sys.argv[1:])])
+        rest = sys.argv[1:] if argv is None else argv
+        argv_full = netns.private_netns_argv([sys.executable, "-m", "bench.safety", *rest])
         os.execvpe(argv_full[0], argv_full, netns.private_netns_env())
     faults = ["kill", "hang"] if args.fault == "both" else [args.fault]
     with tempfile.TemporaryDirectory(prefix="rhx-safety-") as tmp:

@@ -217,6 +217,7 @@ class CommandRejection(StrEnum):
     FUTURE = "future"
     OUT_OF_ORDER = "out_of_order"
     REPLAYED = "replayed"  # decided on replayed data, and this bus is not the simulated backend
+    SOURCE_LOST = "source_lost"  # stamped before its source's liveliness vanished: in flight from a dead source
 
 
 @dataclass(frozen=True)
@@ -307,6 +308,7 @@ class DriverCounters:
     receive_errors: int = 0
     deadman_trips: int = 0
     heartbeat_losses: int = 0
+    upstream_losses: int = 0  # the command source's liveliness token vanished (killed, exited, unreachable)
 
     def table(self) -> CounterTable:
         """A copy as plain dicts (the per-reason counters as ``{reason: n}``)."""
@@ -361,6 +363,7 @@ class GaitDriverCore:
         self._last_cmd_rx_s: float | None = None
         self._quantised: QuantisedCommand | None = None
         self._fresh_until = -math.inf
+        self._void_before_s = -math.inf  # commands stamped at or before this are from a source now gone
         self._last_seq: int | None = None
         # motor stack
         self._rx_counters = gp.CounterTracker()
@@ -410,6 +413,15 @@ class GaitDriverCore:
         self._refresh(now)
         return CommandVerdict(True, None, q.clamped)
 
+    def on_upstream_lost(self, now: float) -> None:
+        """The command source is gone — its liveliness token vanished (killed, exited, or cut off): the last
+        command is void at once, so the stop does not wait for the deadman. The deadman still covers a source
+        that hangs with its token alive."""
+        self._counters.upstream_losses += 1
+        self._fresh_until = min(self._fresh_until, now)
+        self._void_before_s = now  # a command of the dead source still in flight must not walk the robot again
+        self._refresh(now)
+
     def _validate(self, cmd: GaitCommandInput, now: float) -> CommandRejection | None:
         numbers = (cmd.forward_mps, cmd.turn_radps, cmd.stamp_s)
         if (
@@ -425,6 +437,8 @@ class GaitDriverCore:
         if cmd.replayed and not self.config.accept_replayed:
             return CommandRejection.REPLAYED  # a replay must never drive a real robot: the deadman stops it
         if self.config.use_source_stamp:
+            if cmd.stamp_s <= self._void_before_s:
+                return CommandRejection.SOURCE_LOST
             if cmd.stamp_s > now + self.config.future_tolerance_s:
                 return CommandRejection.FUTURE
             if cmd.stamp_s + self.config.timeout_s <= now:
@@ -735,7 +749,12 @@ class ReceiveErrorEvent:
     error: CanReceiveError
 
 
-DriverEvent = CommandEvent | FrameEvent | ReceiveErrorEvent
+@dataclass(frozen=True)
+class UpstreamLostEvent:
+    """The command source's liveliness token vanished (:meth:`GaitDriverCore.on_upstream_lost`)."""
+
+
+DriverEvent = CommandEvent | FrameEvent | ReceiveErrorEvent | UpstreamLostEvent
 """What the loop thread takes from its queue, in arrival order."""
 
 
@@ -769,6 +788,10 @@ class GaitDriverLoop:
     def submit(self, cmd: GaitCommandInput) -> None:
         """Hand a command to the loop (thread-safe, non-blocking)."""
         self._events.put(CommandEvent(cmd))
+
+    def upstream_lost(self) -> None:
+        """The command source is gone: stop now, not after the deadman (thread-safe, non-blocking)."""
+        self._events.put(UpstreamLostEvent())
 
     def latest_status(self) -> DriverSnapshot | None:
         with self._lock:
@@ -858,6 +881,8 @@ class GaitDriverLoop:
             case ReceiveErrorEvent(error):
                 self.core.on_receive_error(now)
                 log.warning("%s", error)
+            case UpstreamLostEvent():
+                self.core.on_upstream_lost(now)
 
     def _shutdown_stop(self) -> None:
         out = self.core.shutdown_frame()

@@ -11,6 +11,7 @@ TOPICS = {
     "vision": "bench.vision",
     "runtime": "bench.runtime_latency",
     "start-anywhere": "bench.start_anywhere",
+    "safety": "bench.safety",
 }
 
 

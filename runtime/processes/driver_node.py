@@ -105,8 +105,11 @@ def main(node: Node) -> int:
             failure.append(e)
 
     def on_alive(process: str, alive: bool) -> None:
-        if process == UPSTREAM:  # informative only: the deadman acts on the commands' age, not on this
-            node.log.info("upstream alive" if alive else "upstream gone", process=process)
+        if process != UPSTREAM:
+            return
+        node.log.info("upstream alive" if alive else "upstream gone", process=process)
+        if not alive:  # killed or exited: stop now; a hung supervisor keeps its token, the deadman stops it
+            loop.upstream_lost()
 
     node.watch_alive(on_alive)
     commands = node.subscribe(keys.GAIT_COMMAND, max_age_s=cfg.driver.deadman_timeout_s)

@@ -120,12 +120,15 @@ def test_supervisor_killed_or_hung_the_driver_deadman_stops_the_robot(graph: Gra
     for t in trials:
         assert t.driver_state == "deadman"
         assert t.walk_frames_after_stop == 0, "the driver walked again without a live supervisor"
-        # STOP only after the deadman ran out (not early), and well within a generous bound
-        assert deadman - 0.005 <= t.command_to_stop_s < deadman + 0.4, t
+        assert t.command_to_stop_s < deadman + 0.4, t  # a generous functional bound; the figures are printed
+        if fault == "kill":  # its liveliness token vanished: the driver heard it (and stopped then, or by the
+            assert t.upstream_losses >= 1, t  # deadman if that came first on a loaded machine)
+        else:  # hung with its token alive: only the deadman can tell, so never before it ran out
+            assert t.command_to_stop_s >= deadman - 0.005, t
         assert t.command_to_still_s < 3.0, t
     print(
-        f"\nsupervisor {fault}: last valid command -> STOP (DEADMAN) "
-        + ", ".join(ms(t.command_to_stop_s) for t in trials)
+        f"\nsupervisor {fault}: signal -> STOP (DEADMAN) " + ", ".join(ms(t.fault_to_stop_s) for t in trials)
+        + "; last valid command -> STOP " + ", ".join(ms(t.command_to_stop_s) for t in trials)
         + "; last GAIT_CMD frame -> STOP " + ", ".join(ms(t.gait_frame_to_stop_s) for t in trials)
         + "; -> body still " + ", ".join(ms(t.command_to_still_s) for t in trials)
         + "; back -> walking " + ", ".join(ms(t.recovery_s) for t in trials)

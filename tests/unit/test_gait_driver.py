@@ -218,6 +218,38 @@ def test_deadman_sends_stop_exactly_timeout_after_the_last_valid_command(event_d
     assert h.core.status(h.t).counters["deadman_trips"] == 1
 
 
+def test_the_source_vanishing_stops_at_once_and_its_commands_in_flight_are_refused() -> None:
+    h = Harness()
+    h.run_until(0.5, stream(0.1, 0.5))
+    assert h.core.state(h.t) is gp.DriverState.ACTIVE
+    h.core.on_upstream_lost(0.51)  # the supervisor's liveliness token vanished (killed)
+    h.run_until(0.52)
+    stops = h.of(FrameKind.STOP, after=0.5)
+    assert stops and stops[0].frame.reason is gp.StopReason.DEADMAN
+    assert stops[0].t == pytest.approx(0.51, abs=0.002)  # not 0.5 + timeout_s
+    # a command the dead supervisor published just before it died, delivered late: refused
+    verdict = h.core.on_command(cmd(10**9, 0.505), 0.53)
+    assert not verdict.accepted and verdict.reason is CommandRejection.SOURCE_LOST
+    h.run_until(0.6)
+    assert not h.of(FrameKind.GAIT_CMD, after=0.51)
+    # the restarted supervisor's commands (new epoch, seq from 0, stamped after the loss) drive again
+    h.run_until(0.8, stream(0.65, 0.8))
+    assert h.of(FrameKind.GAIT_CMD, after=0.65)
+    counters = h.core.status(h.t).counters
+    assert counters["upstream_losses"] == 1 and counters["commands_rejected"] == {"source_lost": 1}
+
+
+def test_a_source_lost_while_already_stopped_changes_nothing_but_the_count() -> None:
+    h = Harness()
+    h.run_until(1.0, stream(0.1, 0.3))  # the deadman stopped it at 0.3 + timeout_s
+    stops_before = len(h.of(FrameKind.STOP))
+    h.core.on_upstream_lost(1.0)
+    h.run_until(1.1)
+    assert h.core.state(h.t) is gp.DriverState.DEADMAN
+    assert h.core.status(h.t).counters["deadman_trips"] == 1
+    assert len(h.of(FrameKind.STOP)) >= stops_before
+
+
 def test_freshness_runs_from_the_source_stamp_when_clocks_are_shared() -> None:
     h = Harness()
     h.run_until(1.0, {0.5: cmd(1, 0.47)})  # arrived 30 ms after it was made
