@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "optimal-path": ("optimal_path", "shortest path keeping the beacons in view (lattice search), as JSON"),
     "twin": ("twin", "one run of the lockstep twin (every process's core on a simulated clock); outcome as JSON"),
     "replay": ("replay", "re-run the supervisor's and pose's cores on a flight recording (.mcap), report divergences"),
+    "config": ("config", "the configuration: defaults as TOML, the reference (docs/config.md), a checked config"),
 }
 
 

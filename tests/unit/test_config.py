@@ -145,7 +145,7 @@ def test_unreadable_or_invalid_files(tmp_path: Path) -> None:
     assert _error(path=binary).startswith(f"{binary}: not UTF-8 text")
     unknown = tmp_path / "typo.toml"
     unknown.write_text("[drivr]\ncan_channel = 'can0'\n")
-    assert _error(path=unknown) == f"{unknown}: drivr: unknown field (did you mean 'driver'?)"
+    assert _error(path=unknown) == f"{unknown}:1: drivr: unknown field (did you mean 'driver'?)"  # file:line
 
 
 def test_parse_override() -> None:
