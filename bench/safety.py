@@ -33,6 +33,7 @@ from pathlib import Path
 
 from drivers import gait_protocol as gp
 from runtime.harness.graph import Graph, GraphError, GraphSpec, is_gait_cmd, is_stop, is_walk_cmd, motor_state
+from runtime.progress import Progress, add_quiet_argument
 
 
 @dataclass(frozen=True)
@@ -166,7 +167,9 @@ def print_table(fault: str, trials: list[DeadmanTrial], deadman_s: float) -> Non
               f"{statistics.median(still) * 1e3:.0f} ms, max {max(still) * 1e3:.0f} ms (n={len(still)})")
 
 
-def run_bench(trials: int, faults: list[str], deadman_s: float | None, workdir: Path) -> dict[str, object]:
+def run_bench(
+    trials: int, faults: list[str], deadman_s: float | None, workdir: Path, quiet: bool = False
+) -> dict[str, object]:
     from runtime import netns
     from runtime.launch.plan import free_udp_port
 
@@ -180,11 +183,10 @@ def run_bench(trials: int, faults: list[str], deadman_s: float | None, workdir: 
         results["deadman_timeout_s"] = deadman
         for fault in faults:
             done: list[DeadmanTrial] = []
-            for i in range(trials):
-                done.append(deadman_trial(graph, fault))
-                sys.stderr.write(f"\r{fault}: trial {i + 1}/{trials}")
-                sys.stderr.flush()
-            sys.stderr.write("\n")
+            with Progress(f"supervisor {fault}", unit="trial", quiet=quiet) as progress:
+                for i in range(trials):
+                    done.append(deadman_trial(graph, fault))
+                    progress(i + 1, trials)
             print_table(fault, done, deadman)
             results[fault] = {"summary": summary(done), "trials": [asdict(t) for t in done]}
         exited = graph.exited()
@@ -200,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--deadman-timeout-s", type=float, default=None,
                         help="override [driver] deadman_timeout_s (default: the configuration's, 0.1 s)")
     parser.add_argument("--json", type=Path, default=None, help="also write every figure to this file")
+    add_quiet_argument(parser)
     args = parser.parse_args(argv)
     from runtime import netns
 
@@ -213,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         os.execvpe(argv_full[0], argv_full, netns.private_netns_env())
     faults = ["kill", "hang"] if args.fault == "both" else [args.fault]
     with tempfile.TemporaryDirectory(prefix="rhx-safety-") as tmp:
-        results = run_bench(args.trials, faults, args.deadman_timeout_s, Path(tmp))
+        results = run_bench(args.trials, faults, args.deadman_timeout_s, Path(tmp), args.quiet)
     text = json.dumps(results)
     print(json.dumps({k: v if k not in faults else v["summary"] for k, v in results.items()}))  # type: ignore[index]
     if args.json is not None:

@@ -20,7 +20,6 @@ import json
 import math
 import os
 import platform
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -162,7 +161,7 @@ def run_stack(spec: StackSpec, jobs: int = 1, progress: Callable[[int, int], Non
     return rows
 
 
-def _stats(values: list[float]) -> dict[str, float] | None:
+def _stats(values: list[float | None]) -> dict[str, float] | None:
     v = [x for x in values if x is not None and math.isfinite(x)]
     if not v:
         return None
@@ -346,11 +345,3 @@ def _save(fig: Any, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
-
-
-def progress_bar(done: int, total: int) -> None:
-    n = int(30 * done / total)
-    sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {done}/{total} runs")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()

@@ -8,7 +8,9 @@ Q_ε = φ⁻¹[0, ε) with ε = 10⁻² ("1 cm") or 10⁻³ ("1 mm") — ε read
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -65,15 +67,21 @@ def run_cell(cell: Cell, runs: int, seed: int) -> dict[str, Any]:
     }
 
 
-def run_table1(runs: int = 50, seed: int = 0, jobs: int = 1) -> dict[str, Any]:
-    """All cells; the same start poses (seed) in every cell so the comparison between cells is paired."""
+def run_table1(
+    runs: int = 50, seed: int = 0, jobs: int = 1, progress: Callable[[int, int], None] | None = None
+) -> dict[str, Any]:
+    """All cells; the same start poses (seed) in every cell so the comparison between cells is paired.
+    ``progress(done, total)`` after each cell."""
     t0 = time.perf_counter()
     todo = cells()
-    if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            out = list(pool.map(run_cell, todo, [runs] * len(todo), [seed] * len(todo)))
-    else:
-        out = [run_cell(c, runs, seed) for c in todo]
+    out: list[dict[str, Any]] = []
+    with contextlib.ExitStack() as stack:
+        pool = stack.enter_context(ProcessPoolExecutor(max_workers=jobs)) if jobs > 1 else None
+        mapped = (pool.map if pool else map)(run_cell, todo, [runs] * len(todo), [seed] * len(todo))
+        for cell in mapped:
+            out.append(cell)
+            if progress:
+                progress(len(out), len(todo))
     return {"cells": out, "runs_per_cell": runs, "seed": seed, "gamma": 1e-3, "wall_s": time.perf_counter() - t0,
             "start": "‖q₀‖ = 5 on the sphere in (m, m, rad)", "epsilon_is": "a level of φ = ‖q‖²"}
 

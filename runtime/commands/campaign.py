@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from runtime.config import ConfigError, add_config_arguments
+from runtime.progress import Progress, add_quiet_argument
 from sim_backend.campaign import PROBLEMS, SIGMAS, CampaignSpec, build_navigation, run_campaign
 from sim_backend.reporting import write_campaign
 
@@ -26,6 +27,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
+    add_quiet_argument(p)
     p.add_argument("--sigma", choices=SIGMAS, default="sigma3")
     p.add_argument("--order", type=int, default=2, help="k of σ₃ (Taylor order of the W^s approximation)")
     p.add_argument("--gamma", type=float, default=1e-3, help="f₁ → f̄₂ when ξ ≤ γ")
@@ -71,17 +73,9 @@ def _nav_overrides(items: list[str]) -> dict[str, float]:
 
 
 
-def _bar(done: int, total: int) -> None:
-    n = int(30 * done / total)
-    sys.stderr.write(f"\r[{'#' * n}{'.' * (30 - n)}] {done}/{total} runs")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
-
-
 def run_stack_command(args: argparse.Namespace) -> int:
     from runtime.executors import ExecutorError
-    from runtime.stack_campaign import StackSpec, progress_bar, run_stack, write
+    from runtime.stack_campaign import StackSpec, run_stack, write
     from runtime.twin import Disturbances
 
     if (args.out / "runs.jsonl").exists() and not args.force:
@@ -99,8 +93,9 @@ def run_stack_command(args: argparse.Namespace) -> int:
         print(f"rhex-servo campaign stack: {e}", file=sys.stderr)
         return 2
     try:
-        rows = run_stack(spec, jobs=max(1, args.jobs), progress=progress_bar, shortest=not args.no_shortest,
-                         executor=args.executor)  # fmt: skip
+        with Progress(f"stack {args.level}", quiet=args.quiet) as progress:
+            rows = run_stack(spec, jobs=max(1, args.jobs), progress=progress, shortest=not args.no_shortest,
+                             executor=args.executor)  # fmt: skip
     except ExecutorError as e:
         print(f"rhex-servo campaign stack: {e}", file=sys.stderr)
         return 2
@@ -126,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, TypeError) as e:
         print(f"rhex-servo campaign: {e}", file=sys.stderr)
         return 2
-    result = run_campaign(spec, jobs=max(1, args.jobs), progress=_bar, record=args.record)
+    with Progress(args.problem, quiet=args.quiet) as progress:
+        result = run_campaign(spec, jobs=max(1, args.jobs), progress=progress, record=args.record)
     files = write_campaign(result, args.out)
     s = result.summary
     print(json.dumps({k: s[k] for k in ("runs", "success_rate", "mean_position_error_m", "mean_arc_length_ratio",
