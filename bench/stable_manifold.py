@@ -74,7 +74,8 @@ def _shoot(fn, goal: np.ndarray, x12: np.ndarray) -> np.ndarray:  # type: ignore
         f1 = offset(z1)
         if abs(z1 - z0) < 1e-14:
             break
-    return goal + rot @ np.array([x12[0], x12[1], z1])
+    point: np.ndarray = goal + rot @ np.array([x12[0], x12[1], z1])
+    return point
 
 
 def main(argv: list[str] | None = None) -> None:

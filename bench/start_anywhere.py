@@ -72,7 +72,7 @@ def spun_whole_run(outcome: dict[str, Any] | None) -> bool:
     """True if the robot did nothing but rotate in place (≥ 90 % of the run in emergency_rotate)."""
     if not outcome:
         return False
-    modes = outcome.get("modes") or {}
+    modes: dict[str, float] = outcome.get("modes") or {}
     total = sum(modes.values())
     return total > 0 and modes.get("emergency_rotate", 0.0) >= 0.9 * total
 

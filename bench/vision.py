@@ -48,7 +48,7 @@ def _intp_index(y: np.ndarray) -> np.ndarray:
 
 def make_frames(renderer: Renderer, n: int, seed: int = 0) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
-    frames = []
+    frames: list[np.ndarray] = []
     while len(frames) < n:
         r = rng.uniform(1.0, 5.0)
         side = rng.uniform(-0.8, 0.8)
@@ -126,10 +126,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("\n| colour table evaluation, BGR→YUV excluded | full frame median (ms) | half frame median (ms) | "
           "same decisions |")
     print("|---|---|---|---|")
-    for name, fn in variants:
-        same = all(np.array_equal(fn(y), r) for y, r in zip(yuv_full, ref, strict=True))
-        med_f, _ = _time(lambda i, fn=fn: fn(yuv_full[i % n]), n, max(2, rep // 3))  # type: ignore[misc]
-        med_h, _ = _time(lambda i, fn=fn: fn(yuvs[i % n]), n, max(2, rep // 3))  # type: ignore[misc]
+    for name, variant in variants:
+        same = all(np.array_equal(variant(y), r) for y, r in zip(yuv_full, ref, strict=True))
+        med_f, _ = _time(lambda i, fn=variant: fn(yuv_full[i % n]), n, max(2, rep // 3))  # type: ignore[misc]
+        med_h, _ = _time(lambda i, fn=variant: fn(yuvs[i % n]), n, max(2, rep // 3))  # type: ignore[misc]
         print(f"| {name} | {med_f:.3f} | {med_h:.3f} | {'yes' if same else 'NO'} |")
 
     # the rendered camera

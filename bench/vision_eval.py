@@ -25,6 +25,7 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, NotRequired, TypedDict
 
 import cv2
 import numpy as np
@@ -39,6 +40,19 @@ from vision.pipeline import BeaconPipeline, PipelineConfig
 
 DIST_BINS_M = (0.8, 1.5, 2.5, 3.5, 4.5, 6.0)
 _FOV_MARGIN_RAD = math.radians(3.0)
+
+
+class _Row(TypedDict):
+    """One rendered pose through the default pipeline (a row of the pose-accuracy table and figure)."""
+
+    r_m: float
+    status: str
+    pitch_deg: float
+    roll_deg: float
+    zeta_err_deg: NotRequired[list[float]]
+    pos_err_cm: NotRequired[float]
+    head_err_deg: NotRequired[float]
+    pose_status: NotRequired[str]
 
 
 def sample_poses(n: int, camera: CameraModel, rng: np.random.Generator, landmark_renderer: Renderer
@@ -66,7 +80,7 @@ def sample_poses(n: int, camera: CameraModel, rng: np.random.Generator, landmark
     return out
 
 
-def calibrate_from_boards(camera: CameraModel, n_views: int, seed: int) -> dict:
+def calibrate_from_boards(camera: CameraModel, n_views: int, seed: int) -> dict[str, Any]:
     """Calibrate from ``n_views`` rendered 9×6 boards; the calibration and its errors against ``camera``."""
     board, square = (9, 6), 0.03
     views = board_views(n_views, board, square, seed=seed, camera=camera)
@@ -114,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     variants["true intrinsics"] = PipelineConfig()
     pipes["true intrinsics"] = BeaconPipeline(camera.calibration(), colors, PipelineConfig())
     lm = renderer.scene.landmark
-    rows = []
+    rows: list[_Row] = []
     var_err: dict[str, list[float]] = {k: [] for k in variants}
     var_status: dict[str, Counter[str]] = {k: Counter() for k in variants}
     for i, (q, dist) in enumerate(poses):
@@ -126,7 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 var_err[name].extend(np.degrees(np.abs(wrap_angle(res.zeta - frame.zeta_true))).tolist())
             if name != "default":
                 continue
-            row = {"r_m": float(np.hypot(q[0], q[1])), "status": res.status.value,
+            row: _Row = {"r_m": float(np.hypot(q[0], q[1])), "status": res.status.value,
                    "pitch_deg": math.degrees(dist.pitch_rad), "roll_deg": math.degrees(dist.roll_rad)}
             if res.ok and res.zeta is not None:
                 row["zeta_err_deg"] = np.degrees(wrap_angle(res.zeta - frame.zeta_true)).tolist()
@@ -138,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     row["pose_status"] = "NOT_INVERTIBLE"
             rows.append(row)
     # oblique views where beacons hide each other: everything must be a failure status or accurate
-    hard = Counter()
+    hard: Counter[str] = Counter()
     hard_ok_err: list[float] = []
     for i in range(200):
         r = rng.uniform(1.5, 5.0)
@@ -202,7 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _plot(rows: list[dict], path: Path) -> None:
+def _plot(rows: list[_Row], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")

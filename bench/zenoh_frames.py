@@ -28,12 +28,31 @@ import sys
 import tempfile
 import threading
 import time
+from typing import TypedDict
 
 import numpy as np
 
 from runtime import keys
 from runtime.config import load_config
 from runtime.node import Node, configure_logging
+
+
+class _Latency(TypedDict):
+    """Latency statistics of one stream, in µs (``n`` samples)."""
+
+    n: int
+    median_us: float
+    p99_us: float
+    max_us: float
+
+
+class _ModeResult(TypedDict):
+    """One mode's result: the subscriber's JSON line plus the publisher's counters."""
+
+    frames: _Latency
+    commands: _Latency
+    frame_counts: dict[str, int]
+    publisher_counts: dict[str, int]
 
 
 def _overrides(port: int, shm: bool) -> list[str]:
@@ -70,7 +89,7 @@ def _wait_ready(sock: socket.socket, timeout_s: float) -> None:
     raise TimeoutError("child not ready")
 
 
-def _stats(lat_us: list[float]) -> dict[str, float]:
+def _stats(lat_us: list[float]) -> _Latency:
     a = np.sort(np.asarray(lat_us))
     return {
         "n": len(a),
@@ -114,7 +133,7 @@ def subscriber(argv: list[str]) -> int:
     return 0
 
 
-def run_mode(mode: str, n_frames: int, rate_hz: float) -> dict[str, object]:
+def run_mode(mode: str, n_frames: int, rate_hz: float) -> _ModeResult:
     port = _free_port()
     shm = mode != "plain"
     tmp = tempfile.mkdtemp(prefix="rhx-bench-")
@@ -162,7 +181,7 @@ def run_mode(mode: str, n_frames: int, rate_hz: float) -> dict[str, object]:
                 cpub.publish(speed_level=1, forward_mps=0.1, turn_radps=0.0)
             counts = dict(fpub.counts)
         out, _ = sub.communicate(timeout=60)
-        result = json.loads(out.decode().strip().splitlines()[-1])
+        result: _ModeResult = json.loads(out.decode().strip().splitlines()[-1])
         result["publisher_counts"] = counts
         return result
     finally:
@@ -191,8 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'mode':10} {'frame median':>13} {'p99':>9} {'max':>9}   {'cmd median':>11} {'p99':>9}  notes")
     for mode in a.modes.split(","):
         r = run_mode(mode, a.frames, a.rate)
-        f, c = r["frames"], r["commands"]  # type: ignore[index]
-        notes = f"n={f['n']}, shm puts={r['publisher_counts'].get('published_shm', 0)}"  # type: ignore[index,union-attr]
+        f, c = r["frames"], r["commands"]
+        notes = f"n={f['n']}, shm puts={r['publisher_counts'].get('published_shm', 0)}"
         print(
             f"{mode:10} {f['median_us'] / 1e3:10.2f} ms {f['p99_us'] / 1e3:6.2f} ms {f['max_us'] / 1e3:6.2f} ms"
             f"   {c['median_us']:8.0f} µs {c['p99_us']:6.0f} µs  {notes}"

@@ -130,7 +130,7 @@ def bearing_parts(x: Any, y: Any, theta: Any, bx: float, by: float) -> Any:
 def camera_map_parts(x: Any, y: Any, theta: Any, landmark: Landmark) -> tuple[Any, Any, Any]:
     """c = c_ci ∘ c_bc ∘ c_wb (eq. 4) written directly in world coordinates (same map, fewer steps)."""
     b = landmark.beacons
-    return tuple(bearing_parts(x, y, theta, b[i, 0], b[i, 1]) for i in range(3))  # type: ignore[return-value]
+    return tuple(bearing_parts(x, y, theta, b[i, 0], b[i, 1]) for i in range(3))
 
 
 def camera_jacobian_parts(x: Any, y: Any, landmark: Landmark) -> list[tuple[Any, Any, Any]]:
@@ -211,20 +211,24 @@ def c_ci(w: ArrayLike, landmark: Landmark) -> FloatArray:
     return _out(np.stack(out, axis=-1), single)
 
 
-def validity_theta(w: ArrayLike, landmark: Landmark) -> FloatArray:
-    """Θ(w) = ρ₁ sin(α − ψ) + ρ₂ sin(α + ψ) + r sin 2α; the obstacle set O is Θ = 0 (§II-A)."""
+def validity_theta(w: ArrayLike, landmark: Landmark) -> FloatArray | np.float64:
+    """Θ(w) = ρ₁ sin(α − ψ) + ρ₂ sin(α + ψ) + r sin 2α; the obstacle set O is Θ = 0 (§II-A).
+
+    A scalar for one pose w of shape (3,), an array of N values for shape (N, 3).
+    """
     arr, single = as_poses(w, "w")
     _, psi, r = arr.T
     a = landmark.alpha
-    theta = landmark.rho1 * np.sin(a - psi) + landmark.rho2 * np.sin(a + psi) + r * np.sin(2 * a)
+    theta: FloatArray = landmark.rho1 * np.sin(a - psi) + landmark.rho2 * np.sin(a + psi) + r * np.sin(2 * a)
     return theta[0] if single else theta
 
 
-def intermediate_jacobian_det(w: ArrayLike, landmark: Landmark) -> FloatArray:
+def intermediate_jacobian_det(w: ArrayLike, landmark: Landmark) -> FloatArray | np.float64:
     """det D_w c_ci for the ordering (φ, ψ, r) → (ζ₁, ζ₂, ζ₃).
 
     The paper prints ρ₁ρ₂Θ‖ϱ₁‖⁻²‖ϱ₃‖⁻²; the determinant is minus that (docs/paper-corrections.md, misprint 8).
-    A quality measure for pose reconstruction: it vanishes on O.
+    A quality measure for pose reconstruction: it vanishes on O. A scalar for one pose w of shape (3,), an
+    array of N values for shape (N, 3).
     """
     arr, single = as_poses(w, "w")
     _, psi, r = arr.T
@@ -234,7 +238,7 @@ def intermediate_jacobian_det(w: ArrayLike, landmark: Landmark) -> FloatArray:
         bx = np.cos(psi) * b[i, 0] - np.sin(psi) * b[i, 1]
         by = np.sin(psi) * b[i, 0] + np.cos(psi) * b[i, 1] + r
         norms.append(bx * bx + by * by)
-    det = -landmark.rho1 * landmark.rho2 * validity_theta(arr, landmark) / (norms[0] * norms[1])
+    det: FloatArray = -landmark.rho1 * landmark.rho2 * validity_theta(arr, landmark) / (norms[0] * norms[1])
     return det[0] if single else det
 
 

@@ -33,19 +33,22 @@ def projection_H(B: ArrayLike) -> FloatArray:
     """H = B(BᵀB)⁻¹Bᵀ (eq. 14), the orthogonal projection onto im B; (N, 3, 3)."""
     b = np.asarray(B, dtype=float)
     btb = np.einsum("nij,nik->njk", b, b)
-    return np.einsum("nij,njk,nlk->nil", b, np.linalg.inv(btb), b)
+    h: FloatArray = np.einsum("nij,njk,nlk->nil", b, np.linalg.inv(btb), b)
+    return h
 
 
 def constraint_A(B: ArrayLike) -> FloatArray:
     """A = B₁ × B₂ / ‖B₁ × B₂‖ (eq. 23), the constraint co-vector A(q)ᵀq̇ = 0; (N, 3)."""
     b = np.asarray(B, dtype=float)
     a = np.cross(b[:, :, 0], b[:, :, 1])
-    return a / np.linalg.norm(a, axis=1, keepdims=True)
+    unit: FloatArray = a / np.linalg.norm(a, axis=1, keepdims=True)
+    return unit
 
 
 def f1_general(B: ArrayLike, grad: ArrayLike) -> FloatArray:
     """f₁ = −H∇φ (eq. 16) for any B."""
-    return -np.einsum("nij,nj->ni", projection_H(B), np.asarray(grad, dtype=float))
+    f1: FloatArray = -np.einsum("nij,nj->ni", projection_H(B), np.asarray(grad, dtype=float))
+    return f1
 
 
 def f2_general(B: ArrayLike, grad: ArrayLike) -> FloatArray:

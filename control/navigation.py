@@ -102,7 +102,8 @@ class NormNavigation(NavigationFunction):
 
     def inside(self, q: ArrayLike) -> BoolArray:
         poses, _ = as_poses(q)
-        return np.sum((poses - self.goal) ** 2, axis=1) < self.radius**2
+        squared: FloatArray = np.sum((poses - self.goal) ** 2, axis=1)
+        return squared < self.radius**2
 
 
 @dataclass(frozen=True)
@@ -210,7 +211,9 @@ class ThreeBeaconNavigation(NavigationFunction):
     def inside_image(self, zeta: ArrayLike) -> BoolArray:
         z = np.atleast_2d(np.asarray(zeta, dtype=float))
         d = self._denominators(z[:, 0], z[:, 1], z[:, 2])
-        return np.logical_and.reduce([di > 0 for di in d]) & np.isfinite(z).all(axis=1)
+        positive: BoolArray = np.logical_and.reduce([di > 0 for di in d])
+        finite: BoolArray = np.isfinite(z).all(axis=1)
+        return positive & finite
 
     def inside(self, q: ArrayLike) -> BoolArray:
         poses, _ = as_poses(q)

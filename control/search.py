@@ -174,10 +174,11 @@ def diagnose(
     seen_names = ", ".join(f"b{i + 1}" for i in idx)
     if missing_left and missing_right:
         return Diagnosis(Situation.TOO_CLOSE, 0.0, f"only {seen_names} seen, beacons missing on both sides")
-    span = predicted_span(seen, view.landmark)
-    if span is not None and span >= view.width - 2 * m:
+    predicted = predicted_span(seen, view.landmark)
+    if predicted is not None and predicted >= view.width - 2 * m:
         return Diagnosis(
-            Situation.TOO_CLOSE, 0.0, f"{seen_names} seen; the landmark would span ~{span:.3f} rad > {view.width:.3f}"
+            Situation.TOO_CLOSE, 0.0,
+            f"{seen_names} seen; the landmark would span ~{predicted:.3f} rad > {view.width:.3f}"
         )
     if missing_left:
         if right < view.zeta_min + m:  # turning left would push the rightmost seen beacon out

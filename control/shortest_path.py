@@ -320,7 +320,8 @@ class ShortestPathField:
 
     def _rotation_cost(self, rot: ArrayLike) -> FloatArray:
         r = np.abs(np.asarray(rot, dtype=float))
-        return r if self.spec.objective == "metric" else self.spec.rotation_weight * r
+        cost: FloatArray = r if self.spec.objective == "metric" else self.spec.rotation_weight * r
+        return cost
 
     def _build(self) -> None:
         sp = self.spec
@@ -419,7 +420,8 @@ class ShortestPathField:
 
     def _samples_ok(self, owner: IntArray, poses: FloatArray, n_owners: int) -> BoolArray:
         bad = ~self._inside(poses)
-        return np.bincount(owner[bad], minlength=n_owners) == 0
+        ok: BoolArray = np.bincount(owner[bad], minlength=n_owners) == 0
+        return ok
 
     def _straight_edges(self) -> list[tuple[IntArray, IntArray, FloatArray]]:
         """Forward steps (i, j, k) → (i + aₖ, j + bₖ, k) whose samples are all in Q (cost: planar length)."""
@@ -990,12 +992,14 @@ class ShortestPathField:
 
         def ends_eq(z: FloatArray) -> FloatArray:
             e, _, _ = self._integrate(start, unpack(z), frac[-1:])
-            return e[-1] - goal
+            miss: FloatArray = e[-1] - goal
+            return miss
 
         def ends_jac(z: FloatArray) -> FloatArray:
             _, _, jac = self._integrate(start, unpack(z), frac[-1:], jacobian=True)
             assert jac is not None
-            return jac[-1, 0]
+            end_jac: FloatArray = jac[-1, 0]
+            return end_jac
 
         def margins_ineq(z: FloatArray) -> FloatArray:
             _, inner, _ = self._integrate(start, unpack(z), frac)
@@ -1007,7 +1011,8 @@ class ShortestPathField:
             q = inner.reshape(-1, 3)
             m0 = margins(q)
             dm = np.stack([(margins(q + fd * np.eye(3)[c]) - m0) / fd for c in range(3)], axis=-1)  # (S, m, 3)
-            return np.einsum("smc,scv->smv", dm, jac.reshape(-1, 3, jac.shape[-1])).reshape(-1, jac.shape[-1])
+            dz: FloatArray = np.einsum("smc,scv->smv", dm, jac.reshape(-1, 3, jac.shape[-1])).reshape(-1, jac.shape[-1])
+            return dz
 
         z0 = np.concatenate([x0[:, 0], x0[:, 1]])
         with np.errstate(all="ignore"):

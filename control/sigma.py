@@ -22,7 +22,8 @@ FloatArray = NDArray[np.float64]
 
 
 class Sigma(Protocol):
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def __call__(self, q: FloatArray, grad: FloatArray) -> FloatArray: ...
 
@@ -56,7 +57,8 @@ class XiAscentSigma:
         v = np.stack(f2_parts(grad[:, 0], grad[:, 1], grad[:, 2], th), axis=-1)
         x, y, t = (Dual(q[:, i], v[:, i]) for i in range(3))
         _, gx, gy, gt = self.nav.parts(x, y, t)
-        return xi_parts(gx, gy, gt, t).tangent
+        sigma: FloatArray = xi_parts(gx, gy, gt, t).tangent
+        return sigma
 
 
 @dataclass(frozen=True)
@@ -81,7 +83,8 @@ class ManifoldGradientSigma:
     def __call__(self, q: FloatArray, grad: FloatArray) -> FloatArray:
         th = q[:, 2]
         f2 = np.stack(f2_parts(grad[:, 0], grad[:, 1], grad[:, 2], th), axis=-1)
-        return -2.0 * self.manifold.G(q) * np.einsum("ni,ni->n", self.manifold.grad_G(q), f2)
+        sigma: FloatArray = -2.0 * self.manifold.G(q) * np.einsum("ni,ni->n", self.manifold.grad_G(q), f2)
+        return sigma
 
 
 @dataclass(frozen=True)
@@ -95,7 +98,8 @@ class NormExactManifold:
         q = np.atleast_2d(np.asarray(q, dtype=float))
         x, y, th = q.T
         c, s_ = np.cos(th), np.sin(th)
-        return j0(th) * (x * c + y * s_) - j1(th) * (-x * s_ + y * c)
+        g: FloatArray = j0(th) * (x * c + y * s_) - j1(th) * (-x * s_ + y * c)
+        return g
 
 
 def f1_jacobian_at(nav: NavigationFunction, q: ArrayLike) -> FloatArray:
@@ -118,7 +122,8 @@ def center_direction(nav: NavigationFunction) -> FloatArray:
     w, v = np.linalg.eig(jac)
     i = int(np.argmin(np.abs(w)))
     d = np.real(v[:, i])
-    return d / np.linalg.norm(d)
+    unit: FloatArray = d / np.linalg.norm(d)
+    return unit
 
 
 def destabilising_sign(nav: NavigationFunction, manifold: ManifoldFunction, scale: float = 1e-3) -> float:

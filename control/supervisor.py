@@ -35,6 +35,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
+from typing import TypedDict, Unpack
 
 import numpy as np
 
@@ -251,6 +252,14 @@ class Decision:
     xi: float | None = None
     sigma: float | None = None
     situation: Situation | None = None
+
+
+class _Telemetry(TypedDict, total=False):
+    """The control values a :class:`Decision` reports besides the command (its ``phi``, ``xi``, ``sigma``)."""
+
+    phi: float | None
+    xi: float | None
+    sigma: float | None
 
 
 @dataclass
@@ -494,7 +503,7 @@ class Supervisor:
         self._m = replace(self._m, state=state, entered_s=t_s, **kw)  # type: ignore[arg-type]
 
     @staticmethod
-    def _stop(state: State, reason: str, **kw: float | None) -> Decision:
+    def _stop(state: State, reason: str, **kw: Unpack[_Telemetry]) -> Decision:
         return Decision(state, True, 0.0, 0.0, reason, **kw)
 
     def _fail(self, why: str, situation: Situation) -> Decision:
@@ -559,7 +568,7 @@ class Supervisor:
                 f"(bounds {p.recover_max_distance_m:g} m, {p.recover_timeout_s:g} s; {diag.detail})",
                 sit,
             )
-        goal = self.nav.goal if self.nav is not None else None  # type: ignore[union-attr]
+        goal = self.nav.goal if self.nav is not None else None
         target = None if goal is None else (float(goal[0]), float(goal[1]))
         pose = obs.q if obs.visible else self._rough_pose(obs, view)
         if not backwards and pose is not None and target is not None and s.sidestep_uses < p.sidestep_max_uses:
@@ -586,7 +595,7 @@ class Supervisor:
             self._go(State.RECOVER, t)
         return Decision(State.RECOVER, False, forward, turn, f"{sit.value}: {diag.detail}", situation=sit)
 
-    def _track(self, q: np.ndarray, obs: Observation, tele: dict[str, float]) -> Decision | None:
+    def _track(self, q: np.ndarray, obs: Observation, tele: _Telemetry) -> Decision | None:
         """The short controller: plan a path on F2 (when a planner is set), follow it on TRACK; None → the
         paper's controller decides this step (no planner, no path from here, or the tracking fell back).
 
@@ -614,7 +623,9 @@ class Supervisor:
         view = self.view_geometry()
         seen = self._seen(obs)
         measured = None if view is None or any(z is None for z in seen) else np.asarray(seen, dtype=float)
-        limits = None if measured is None else heading_window(tuple(measured), replace(view, margin_rad=0.0))  # type: ignore[arg-type, union-attr]
+        limits = None
+        if measured is not None and view is not None:
+            limits = heading_window((measured[0], measured[1], measured[2]), replace(view, margin_rad=0.0))
         plan, v, w, status, why = pt.command(m.track_plan, qc, t, p.track, limits)
         if status is pt.Status.DONE:
             self._go(State.F1, t, track_plan=None)  # the path's end: f₁ and the fine approach finish
@@ -809,13 +820,14 @@ class Supervisor:
             if inside_p[0]:
                 q, phi_a, grad = q_pred, phi_p, grad_p
 
-        if m.state == State.FINE and m.fine_plan is not None:
+        fine_plan = m.fine_plan
+        if m.state == State.FINE and fine_plan is not None:
             qf = (float(q[0, 0]), float(q[0, 1]), float(q[0, 2]))
             if not self._within(np.asarray(qf), 3 * p.fine.radius_m, 2 * p.fine.max_heading_rad):
                 self._go(State.F1, t, fine_plan=None)  # carried away (slip, a bad estimate): the approach again
                 m = self._m
             else:
-                plan, forward, turn = fa.command(m.fine_plan, qf, p.fine, p.experimental.speeds_mps[0])
+                plan, forward, turn = fa.command(fine_plan, qf, p.fine, p.experimental.speeds_mps[0])
                 if plan.phase == fa.Phase.DONE:
                     self._go(State.SETTLE, t, settle_q=(), fine_plan=None)
                     return self._stop(State.SETTLE, "fine approach done: standing to judge", phi=float(phi_a[0]))
@@ -828,7 +840,7 @@ class Supervisor:
         th = q[:, 2]
         xi = float(xi_parts(g[:, 0], g[:, 1], g[:, 2], th)[0])
         sig = float(self.sigma(q, g)[0])
-        tele = {"phi": phi, "xi": xi, "sigma": sig}
+        tele: _Telemetry = {"phi": phi, "xi": xi, "sigma": sig}
 
         if p.fine.enabled and m.state in (*MOVING, State.TRACK) and self._within(
             q[0], p.fine.radius_m, p.fine.max_heading_rad

@@ -94,8 +94,8 @@ def _tables(order: int) -> _Tables:
     base = order + 1
     code = np.full(base**3, -1, dtype=np.intp)
     code[(e[:, 0] * base + e[:, 1]) * base + e[:, 2]] = np.arange(len(exps))
-    a, b = np.meshgrid(np.arange(len(exps)), np.arange(len(exps)), indexing="ij")
-    a, b = a.ravel(), b.ravel()
+    grid_a, grid_b = np.meshgrid(np.arange(len(exps)), np.arange(len(exps)), indexing="ij")
+    a, b = grid_a.ravel(), grid_b.ravel()
     keep = deg[a] + deg[b] <= order
     a, b = a[keep], b[keep]
     s = e[a] + e[b]
@@ -161,7 +161,7 @@ def _series_cos(a0: float, n: int) -> FloatArray:
 
 
 def _series_exp(a0: float, n: int) -> FloatArray:
-    return np.exp(a0) * _inv_factorials(n)
+    return float(np.exp(a0)) * _inv_factorials(n)
 
 
 def _series_log(a0: float, n: int) -> FloatArray:
@@ -178,7 +178,7 @@ def _series_power(a0: float, p: float, n: int) -> FloatArray:
     c = np.ones(n + 1)
     for k in range(1, n + 1):
         c[k] = c[k - 1] * (p - k + 1) / k
-    return np.power(a0, p) * c / a0 ** np.arange(n + 1)
+    return float(np.power(a0, p)) * c / a0 ** np.arange(n + 1)
 
 
 def _series_sqrt(a0: float, n: int) -> FloatArray:
@@ -217,12 +217,12 @@ def _series_tan(a0: float, n: int) -> FloatArray:
 
 def _series_sinh(a0: float, n: int) -> FloatArray:
     k = np.arange(n + 1)
-    return np.where(k % 2 == 0, np.sinh(a0), np.cosh(a0)) * _inv_factorials(n)
+    return np.where(k % 2 == 0, float(np.sinh(a0)), float(np.cosh(a0))) * _inv_factorials(n)
 
 
 def _series_cosh(a0: float, n: int) -> FloatArray:
     k = np.arange(n + 1)
-    return np.where(k % 2 == 0, np.cosh(a0), np.sinh(a0)) * _inv_factorials(n)
+    return np.where(k % 2 == 0, float(np.cosh(a0)), float(np.sinh(a0))) * _inv_factorials(n)
 
 
 def _series_tanh(a0: float, n: int) -> FloatArray:
@@ -379,8 +379,9 @@ class Jet:
                 out[lo.index[(int(f[0]), int(f[1]), int(f[2]))]] += e[index] * self._c[k]
         return Jet._new(out, self._order - 1)
 
-    def evaluate(self, displacement: ArrayLike) -> FloatArray:
-        """The polynomial at displacement(s) dx of shape (3,) or (N, 3) from the expansion point."""
+    def evaluate(self, displacement: ArrayLike) -> FloatArray | np.float64:
+        """The polynomial at displacement(s) dx of shape (3,) or (N, 3) from the expansion point: a scalar for
+        one displacement of shape (3,), an array of N values for shape (N, 3)."""
         d = np.asarray(displacement, dtype=float)
         single = d.ndim == 1
         d = np.atleast_2d(d)
@@ -388,7 +389,7 @@ class Jet:
             raise ValueError(f"displacement must have shape (3,) or (N, 3), got {np.shape(displacement)}")
         e = _tables(self._order).exponents
         terms = d[:, None, 0] ** e[:, 0] * d[:, None, 1] ** e[:, 1] * d[:, None, 2] ** e[:, 2]
-        v = terms @ self._c
+        v: FloatArray = terms @ self._c
         return v[0] if single else v
 
     def __repr__(self) -> str:
@@ -487,6 +488,7 @@ class Jet:
         if co is None:
             return NotImplemented
         c, s, order = co
+        assert s is not None  # a reflected division has a scalar (never a Jet) on the left
         out = _apply_series(c, order, _series_reciprocal(float(c[0]), order)) * s
         out[0] = s / c[0]
         return Jet._new(out, order)
@@ -544,7 +546,8 @@ def _check_multi_index(multi_index: Sequence[int], order: int) -> tuple[int, int
 
 def _mul(a: FloatArray, b: FloatArray, order: int) -> FloatArray:
     t = _tables(order)
-    return np.bincount(t.mul_out, weights=a[t.mul_left] * b[t.mul_right], minlength=t.size)
+    # numpy's stub types bincount as NDArray[intp]; with float weights it returns float64
+    return np.bincount(t.mul_out, weights=a[t.mul_left] * b[t.mul_right], minlength=t.size)  # type: ignore[return-value]
 
 
 def _apply_series(c: FloatArray, order: int, series: FloatArray) -> FloatArray:
@@ -628,7 +631,7 @@ def _absolute(a: Jet) -> Jet:
 def _power(a: Jet | float, p: Jet | float) -> Jet:
     if isinstance(a, Jet):
         return a**p
-    return p.__rpow__(a)  # type: ignore[union-attr]
+    return p.__rpow__(a)
 
 
 def _binary(op: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Jet]:

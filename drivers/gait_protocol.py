@@ -205,7 +205,7 @@ _FieldSpec = tuple[str, str, Any]
 class _MessageSpec:
     name: str
     frame_id: int
-    cls: type
+    cls: type[Frame]
     fields: tuple[_FieldSpec, ...]
 
 
@@ -324,7 +324,7 @@ def crc8_sae_j1850(data: bytes) -> int:
     return crc ^ 0xFF
 
 
-def frame_crc(arbitration_id: int, data: bytes) -> int:
+def frame_crc(arbitration_id: int, data: bytes | bytearray) -> int:
     """The CRC byte for a frame: over the ID as two little-endian bytes, then payload bytes 0-6."""
     return crc8_sae_j1850(arbitration_id.to_bytes(2, "little") + bytes(data[:CRC_BYTE]))
 
@@ -467,6 +467,7 @@ def decode(arbitration_id: int, data: bytes) -> Frame:
         signal_name = f"{spec.name}_{suffix}"
         signal = msg.get_signal_by_name(signal_name)
         value = signals[signal_name]
+        assert isinstance(value, int | float)  # decode_choices=False: every signal decodes to a number
         if kind is float:
             value = _quantise(float(value), signal.scale)
             if (signal.minimum is not None and value < signal.minimum) or (

@@ -2,6 +2,8 @@
 
 The camera part is optional: it loads ``libdc1394`` at open time (Debian/Ubuntu package ``libdc1394-25``)
 and fails with :class:`~drivers.camera_sources.CameraUnavailableError` naming that package if it is absent.
+The environment variable ``RHEX_LIBDC1394`` (:data:`LIBRARY_ENV`) names the library to load instead of
+searching for it: a path (a build in /opt, the fake libdc1394 the tests compile) or a soname.
 The decoding part (:func:`decode_frame`) is pure numpy/OpenCV and independent of the library:
 
 =============  ===========================================================================================
@@ -24,8 +26,22 @@ Camera selection: ``[capture] device`` is the camera's GUID in hex (``0x00b09d01
 the first camera on the bus. A standard (Format 0–2) mode of the configured image size is chosen, preferring
 RGB8, then YUV422, YUV444, YUV411, MONO8, MONO16; the frame rate is the fastest standard rate not above
 ``[capture] rate_hz``. A camera already put into a Format 7 mode (e.g. a RAW8 Bayer ROI set up with
-coriander) is left in it. Frame stamps: libdc1394 stamps a frame with the wall clock (µs) when it reached
-the DMA ring; that is converted to this host's monotonic clock.
+coriander) is left in it.
+
+Reads hand out the newest frame in the DMA ring: older ones waiting are given back unread, counted in
+``dropped`` and skipped in the frame counter (``Frame.seq``), so the consumer sees the gap. This does not
+rely on the frame's ``frames_behind``, which libdc1394's Linux (juju) backend always sets to 0: the ring is
+polled until it is empty. Frames lost because the ring was full are not seen by libdc1394 and not counted.
+
+Frame stamps: libdc1394 stamps a frame with the wall clock (µs; the juju backend: the estimated start of
+the frame from the bus cycle timer); that is converted to this host's monotonic clock. A frame without a
+stamp (0: libdc1394 before 2.2, or a failed cycle-timer read), or with one in the future or more than
+:data:`STAMP_MAX_AGE_NS` old, is stamped with the time it was dequeued instead.
+
+A failed dequeue means the capture channel is gone (camera unplugged, bus reset): :class:`IIDCCaptureLostError`,
+a :class:`~drivers.camera_sources.CameraTimeoutError` because no frame will come, on this and every later
+read. There is no reconnection here: the capture process turns unhealthy on it, systemd's watchdog
+restarts it and the restart opens the camera again (docs/processes.md).
 """
 
 from __future__ import annotations
@@ -34,6 +50,7 @@ import ctypes
 import ctypes.util
 import enum
 import math
+import os
 import select
 import time
 from collections.abc import Iterable, Sequence
@@ -53,11 +70,16 @@ from drivers.camera_sources import (
     Frame,
     SourceContext,
     check_size,
+    choose_stamp_ns,
 )
 
 DEBIAN_PACKAGE = "libdc1394-25"
 LIBRARY_NAMES = ("dc1394",)
 """Names given to ctypes.util.find_library (libdc1394.so.25 on current Debian/Ubuntu, .22 on older ones)."""
+LIBRARY_ENV = "RHEX_LIBDC1394"
+"""Environment variable: the libdc1394 to load (a path or a soname) instead of the one find_library finds."""
+STAMP_MAX_AGE_NS = 2_000_000_000
+"""Oldest plausible frame stamp at read time (> one frame at 1.875 fps plus its transfer)."""
 
 
 class ColorCoding(enum.IntEnum):
@@ -116,6 +138,10 @@ class IIDCDecodeError(CameraReadError):
     """A raw frame that cannot be decoded (unsupported coding, wrong size)."""
 
 
+class IIDCCaptureLostError(CameraTimeoutError):
+    """libdc1394 cannot dequeue any more (camera unplugged, bus reset): no frame will come until reopened."""
+
+
 def packed_stride(width: int, coding: int) -> int:
     """Bytes per row of ``width`` pixels in ``coding`` without padding (1 byte/pixel for unknown codings)."""
     try:
@@ -133,7 +159,7 @@ def ycbcr_to_bgr(y: np.ndarray, cb: np.ndarray, cr: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(np.ascontiguousarray(np.dstack([y, cr, cb])), cv2.COLOR_YCrCb2BGR)
 
 
-def bayer_to_bgr(raw: np.ndarray, pattern: ColorFilter) -> np.ndarray:
+def bayer_to_bgr(raw: np.ndarray, pattern: ColorFilter | int) -> np.ndarray:
     """A Bayer mosaic (H, W) uint8 with ``pattern`` at its top-left 2×2 cell → BGR (bilinear)."""
     try:
         code = _BAYER_CODES[ColorFilter(pattern)]
@@ -194,7 +220,7 @@ def decode_frame(
     if cc in (ColorCoding.MONO8, ColorCoding.RAW8):
         plane = np.ascontiguousarray(rows)
         if cc is ColorCoding.RAW8:
-            return bayer_to_bgr(plane, ColorFilter(color_filter))
+            return bayer_to_bgr(plane, color_filter)
         return cv2.cvtColor(plane, cv2.COLOR_GRAY2BGR)
     if cc in (ColorCoding.MONO16, ColorCoding.RAW16, ColorCoding.RGB16):
         words = np.ascontiguousarray(rows).view("<u2" if little_endian else ">u2").astype(np.uint16)
@@ -202,7 +228,7 @@ def decode_frame(
         if cc is ColorCoding.RGB16:
             return np.ascontiguousarray(plane.reshape(height, width, 3)[:, :, ::-1])
         if cc is ColorCoding.RAW16:
-            return bayer_to_bgr(plane, ColorFilter(color_filter))
+            return bayer_to_bgr(plane, color_filter)
         return cv2.cvtColor(plane, cv2.COLOR_GRAY2BGR)
     if cc is ColorCoding.RGB8:
         return np.ascontiguousarray(rows.reshape(height, width, 3)[:, :, ::-1])
@@ -383,7 +409,11 @@ _PROTOTYPES: dict[str, tuple[Any, tuple[Any, ...]]] = {
 
 
 def find_libdc1394(names: Sequence[str] = LIBRARY_NAMES) -> str | None:
-    """The shared-library name of libdc1394 on this system, or None."""
+    """The libdc1394 to load: ``$RHEX_LIBDC1394`` if set (not checked here), else the shared-library name
+    ctypes.util.find_library gives for ``names``, or None."""
+    explicit = os.environ.get(LIBRARY_ENV, "").strip()
+    if explicit:
+        return explicit
     for n in names:
         found = ctypes.util.find_library(n)
         if found:
@@ -402,7 +432,8 @@ def load_libdc1394(field_name: str = "capture.source") -> ctypes.CDLL:
     try:
         lib = ctypes.CDLL(path)
     except OSError as e:
-        raise CameraUnavailableError(f"{field_name} = 'iidc': cannot load {path} ({DEBIAN_PACKAGE}): {e}") from e
+        origin = f"${LIBRARY_ENV}" if os.environ.get(LIBRARY_ENV, "").strip() else DEBIAN_PACKAGE
+        raise CameraUnavailableError(f"{field_name} = 'iidc': cannot load {path} ({origin}): {e}") from e
     for name, (restype, argtypes) in _PROTOTYPES.items():
         try:
             fn = getattr(lib, name)
@@ -463,6 +494,7 @@ class IIDCCamera(Camera):
         if not ctx:
             raise CameraUnavailableError("iidc: dc1394_new failed (no FireWire controller, or no access to /dev/fw*)")
         cam = None
+        capturing = False
         try:
             listing = ctypes.POINTER(_CameraList)()
             cls._check(lib, lib.dc1394_camera_enumerate(ctx, ctypes.byref(listing)), "enumerating cameras")
@@ -484,8 +516,11 @@ class IIDCCamera(Camera):
                 raise CameraUnavailableError(f"iidc: cannot open camera {guid:#018x}")
             mode = cls._configure(lib, cam, settings)
             cls._check(lib, lib.dc1394_capture_setup(cam, _DMA_BUFFERS, _CAPTURE_FLAGS_DEFAULT), "capture setup")
+            capturing = True
             cls._check(lib, lib.dc1394_video_set_transmission(cam, _ON), "starting transmission")
         except BaseException:
+            if capturing:  # dc1394_camera_free does not stop a capture (DMA ring, iso context)
+                lib.dc1394_capture_stop(cam)
             if cam:
                 lib.dc1394_camera_free(cam)
             lib.dc1394_free(ctx)
@@ -523,48 +558,66 @@ class IIDCCamera(Camera):
         kind = cc.name if cc is not None else f"Format 7 mode {self.mode}"
         return f"iidc {self.guid:#018x} {w}×{h} {kind}"
 
-    def _dequeue(self) -> RawFrame | None:
+    def _dequeue(self) -> Any:
+        """The next filled frame of the ring (a ``POINTER(_VideoFrame)``, to be given back with _enqueue), or
+        None if there is none now. IIDCCaptureLostError if libdc1394 cannot dequeue (the channel is gone)."""
         ptr = ctypes.POINTER(_VideoFrame)()
         err = self._lib.dc1394_capture_dequeue(self._cam, _CAPTURE_POLICY_POLL, ctypes.byref(ptr))
         if err < 0:
             text = self._lib.dc1394_error_get_string(err)
-            raise CameraReadError(f"iidc: dequeue failed: {text.decode(errors='replace') if text else err}")
-        if not ptr:
-            return None
-        f = ptr.contents
-        try:
-            width, height = int(f.size[0]), int(f.size[1])
-            stride = int(f.stride) or packed_stride(width, int(f.color_coding))
-            nbytes = min(int(f.image_bytes) or stride * height, int(f.total_bytes) or stride * height)
-            return RawFrame(
-                ctypes.string_at(f.image, nbytes), width, height, int(f.color_coding), int(f.color_filter),
-                int(f.yuv_byte_order), int(f.data_depth), stride, bool(f.little_endian), int(f.timestamp),
-                int(f.frames_behind),
+            raise IIDCCaptureLostError(
+                f"iidc {self.guid:#018x}: dequeue failed ({text.decode(errors='replace') if text else err}): "
+                "camera unplugged or bus reset? No frame will come until the camera is opened again"
             )
-        finally:
-            self._lib.dc1394_capture_enqueue(self._cam, ptr)
+        return ptr if ptr else None
+
+    def _enqueue(self, ptr: Any) -> None:
+        self._lib.dc1394_capture_enqueue(self._cam, ptr)
+
+    @staticmethod
+    def _copy(ptr: Any) -> RawFrame:
+        f = ptr.contents
+        width, height = int(f.size[0]), int(f.size[1])
+        stride = int(f.stride) or packed_stride(width, int(f.color_coding))
+        nbytes = min(int(f.image_bytes) or stride * height, int(f.total_bytes) or stride * height)
+        return RawFrame(
+            ctypes.string_at(f.image, nbytes), width, height, int(f.color_coding), int(f.color_filter),
+            int(f.yuv_byte_order), int(f.data_depth), stride, bool(f.little_endian), int(f.timestamp),
+            int(f.frames_behind),
+        )
 
     def read(self, timeout_s: float = 1.0) -> Frame:
         ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout_s))
         if not ready:
             raise CameraTimeoutError(f"iidc {self.guid:#018x}: no frame within {timeout_s:g} s")
-        raw = self._dequeue()
-        if raw is None:
+        ptr = self._dequeue()
+        if ptr is None:
             raise CameraTimeoutError(f"iidc {self.guid:#018x}: woken without a frame")
-        while raw.frames_behind > 0:  # hand out the newest frame, not a queued old one
-            newer = self._dequeue()
-            if newer is None:
-                break
-            self.dropped += 1
-            self._seq += 1  # the skipped frame counts, so the consumer sees the gap
-            raw = newer
+        skipped = 0
+        try:
+            while True:  # hand out the newest frame, not a queued old one (frames_behind is 0 with juju)
+                try:
+                    newer = self._dequeue()
+                except IIDCCaptureLostError:
+                    break  # this frame is good; the next read reports the loss
+                if newer is None:
+                    break
+                self._enqueue(ptr)
+                ptr = newer
+                skipped += 1
+            raw = self._copy(ptr)
+        finally:
+            self._enqueue(ptr)
+        self.dropped += skipped
+        self._seq += skipped  # the skipped frames count, so the consumer sees the gap
         image = decode_frame(
             raw.data, raw.width, raw.height, raw.coding, stride=raw.stride, color_filter=raw.color_filter,
             byte_order=raw.byte_order, data_depth=raw.data_depth, little_endian=raw.little_endian,
         )
         check_size(image, self._settings, f"iidc {self.guid:#018x}")
-        stamp = realtime_us_to_monotonic_ns(raw.timestamp_us, time.time_ns(), self._clock())
-        frame = Frame(image, min(stamp, self._clock()), self._seq)
+        now = self._clock()
+        driver_ns = realtime_us_to_monotonic_ns(raw.timestamp_us, time.time_ns(), now) if raw.timestamp_us else None
+        frame = Frame(image, choose_stamp_ns(driver_ns, now, STAMP_MAX_AGE_NS), self._seq)
         self._seq += 1
         return frame
 

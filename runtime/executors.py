@@ -72,22 +72,23 @@ def open_executor(spec: str | None, jobs: int = 1) -> Iterator[Executor | None]:
         _import("distributed", name)
         from distributed import Client, LocalCluster
 
+        # distributed ships py.typed but leaves Client/LocalCluster and their methods unannotated
         if name == "dask-local":
-            cluster = LocalCluster(
+            cluster = LocalCluster(  # type: ignore[no-untyped-call]
                 n_workers=max(1, jobs), threads_per_worker=1, processes=True, dashboard_address=None
             )
-            client = Client(cluster)
+            client = Client(cluster)  # type: ignore[no-untyped-call]
         else:
             address = "tcp://" + name.split("://", 1)[1]
             cluster = None
             try:
-                client = Client(address, timeout=10)
+                client = Client(address, timeout=10)  # type: ignore[no-untyped-call]
             except OSError as e:
                 raise ExecutorError(f"--executor {name}: no dask scheduler at {address}: {e}") from None
         try:
-            yield client.get_executor()
+            yield client.get_executor()  # type: ignore[no-untyped-call]
         finally:
-            client.close()
+            client.close()  # type: ignore[no-untyped-call]
             if cluster is not None:
                 cluster.close()
         return

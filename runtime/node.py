@@ -257,7 +257,7 @@ class Node:
             except zenoh.ZError:
                 pass
         if self._session is not None:
-            self._session.close()
+            self._session.close()  # type: ignore[no-untyped-call]  # zenoh stub leaves close() unannotated
             self._session = None
         self.notifier.close()
         self._latency.close()
@@ -532,7 +532,7 @@ class Node:
                 query.reply(key, data)
                 self.counters[f"{stream.suffix}.served"] += 1
             finally:
-                query.drop()
+                query.drop()  # type: ignore[no-untyped-call]  # zenoh stub leaves drop() unannotated
 
         self._declared.append(self.session.declare_queryable(key, on_query))
 

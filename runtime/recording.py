@@ -443,7 +443,7 @@ class Recorder:
         """Finish the chunk in progress and flush it to the file (not fsync); smaller chunks, less lost."""
         with self._lock:
             if not self._closed:
-                self._writer.flush()
+                self._writer.flush()  # type: ignore[no-untyped-call]  # mcap leaves Writer.flush() unannotated
 
     @property
     def closed(self) -> bool:
@@ -467,7 +467,7 @@ class Recorder:
                         "finished_monotonic_ns": str(time.monotonic_ns()),
                     },
                 )
-                self._writer.finish()
+                self._writer.finish()  # type: ignore[no-untyped-call]  # mcap leaves Writer.finish() unannotated
             finally:
                 self._file.close()
 
@@ -663,6 +663,7 @@ class Recording:
                 continue
             schema = self._schemas.get(channel.schema_id)
             message_type = self._type_of(schema, channel)
+            assert schema is not None  # _type_of raised RecordingError for a channel without a schema
             try:
                 stored = msgspec.json.decode(schema.data)
             except msgspec.DecodeError as e:

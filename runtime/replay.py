@@ -246,8 +246,8 @@ def replay_vision(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str,
 
     out = StreamResult("vision")
     by_frame = {(b.frame_seq, b.frame_stamp_ns): b for b in c.bearings.values()}
-    pairs = [(f, by_frame.get((f.seq, f.capture_stamp_ns))) for f in c.frames]
-    pairs = [(f, b) for f, b in pairs if b is not None]
+    found = [(f, by_frame.get((f.seq, f.capture_stamp_ns))) for f in c.frames]
+    pairs = [(f, b) for f, b in found if b is not None]
     if not pairs:
         out.notes.append("no camera frame whose Bearings is in the recording (frames policy 'none'?)")
         return out

@@ -37,7 +37,7 @@ import sys
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 from msgspec import Meta
@@ -85,7 +85,10 @@ AclSettings = AclSection
 """``[zenoh.acl]`` (defined with the rest of the schema in runtime/config.py)."""
 
 
-def _section(kind: type[Any], default: Any, field: str, fields: Mapping[str, Any]) -> Any:
+_Section = TypeVar("_Section", bound=msgspec.Struct)
+
+
+def _section(kind: type[_Section], default: _Section, field: str, fields: Mapping[str, Any]) -> _Section:
     try:
         return msgspec.convert({**msgspec.to_builtins(default), **fields}, kind)
     except msgspec.ValidationError as e:
@@ -94,12 +97,12 @@ def _section(kind: type[Any], default: Any, field: str, fields: Mapping[str, Any
 
 def tls_settings(**fields: Any) -> TlsSection:
     """``[zenoh.tls]`` with the embedded defaults and ``fields`` changed, validated (for code and tests)."""
-    return _section(TlsSection, default_config().zenoh.tls, "zenoh.tls", fields)  # type: ignore[no-any-return]
+    return _section(TlsSection, default_config().zenoh.tls, "zenoh.tls", fields)
 
 
 def acl_settings(**fields: Any) -> AclSection:
     """``[zenoh.acl]`` with the embedded defaults and ``fields`` changed, validated."""
-    return _section(AclSection, default_config().zenoh.acl, "zenoh.acl", fields)  # type: ignore[no-any-return]
+    return _section(AclSection, default_config().zenoh.acl, "zenoh.acl", fields)
 
 
 @dataclass(frozen=True)
@@ -230,7 +233,7 @@ class Grant:
         }
 
 
-def _stream_keys(robot_id: str, streams: Iterable[keys.Stream], process: str) -> tuple[str, ...]:
+def _stream_keys(robot_id: str, streams: Iterable[keys.Stream[Any]], process: str) -> tuple[str, ...]:
     out: list[str] = []
     for s in streams:
         k = s.key(robot_id, process if "{process}" in s.suffix else None)
@@ -345,8 +348,10 @@ def allowed(acl: Mapping[str, Any], cn: str, message: AclMessage, flow: Flow, ke
     for rule in acl["rules"]:
         if rule["id"] in rule_ids and message in rule["messages"] and flow in rule["flows"]:
             if any(key_matches(expr, key) for expr in rule["key_exprs"]):
-                return rule["permission"] == "allow"
-    return acl["default_permission"] == "allow"
+                permission: str = rule["permission"]
+                return permission == "allow"
+    default_permission: str = acl["default_permission"]
+    return default_permission == "allow"
 
 
 def key_matches(expr: str, key: str) -> bool:

@@ -73,7 +73,8 @@ class BatchResult:
 
     @property
     def reached(self) -> NDArray[np.bool_]:
-        return self.mode == Mode.DONE
+        done: NDArray[np.bool_] = self.mode == Mode.DONE
+        return done
 
 
 def _direction(
@@ -87,7 +88,7 @@ def _direction(
     """Closed-loop direction f/‖∇φ‖: f₁ in F1, sign(σ)·f₂ in F2. Both have speed √ξ ≤ 1 (‖f₁‖ = ‖f₂‖ = ‖H∇φ‖),
     so f₁ settles onto W^c instead of stepping across it and f̄₂ resolves its slow spiral away from W^c.
     NaN rows outside Q."""
-    finite = np.isfinite(q).all(axis=1)
+    finite: NDArray[np.bool_] = np.all(np.isfinite(q), axis=1)
     q = np.where(finite[:, None], q, nav.goal)  # rows already lost stay NaN below
     phi, g, ok = nav.evaluate(q)
     return _direction_from(phi, g, ok & finite, q[:, 2], mode, sgn, params, target)
@@ -110,7 +111,7 @@ def _direction_from(
         d2 = np.stack(f2_parts(g[:, 0], g[:, 1], g[:, 2], th), axis=-1) * sgn[:, None]
         if params.beta > 0:  # eq. 61: f̂₂ = σf₂ + β(φ* − φ)H∇φ = σf₂ + β(φ − φ*)f₁
             d2 = d2 + (params.beta * (phi - target))[:, None] * d1 * gn
-        d = np.where((mode == Mode.F1)[:, None], d1, d2 / gn)
+        d: FloatArray = np.where((mode == Mode.F1)[:, None], d1, d2 / gn)
     d[~ok] = np.nan
     return d
 
@@ -160,7 +161,7 @@ def simulate_hybrid(
             break
         q_true = q[idx]
         q_ctl = sense(q_true, rng) if sense is not None else q_true
-        seen = np.isfinite(q_ctl).all(axis=1)  # a failed pose estimate: this robot stands still this step
+        seen: NDArray[np.bool_] = np.all(np.isfinite(q_ctl), axis=1)  # a failed pose estimate: stands still this step
         q_ctl = np.where(seen[:, None], q_ctl, q_true)
         phi, g, ok = nav.evaluate(q_ctl)
         true_ok = nav.inside(q_true) if sense is not None else ok

@@ -26,7 +26,7 @@ from vision.calibration_io import CameraCalibration
 FloatArray = NDArray[np.float64]
 
 # Body ← camera for a level camera: columns are the camera's x, y, z axes in body coordinates.
-R_BC0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+R_BC0: FloatArray = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 # Points closer than this to the camera plane are not projected (m).
 NEAR_PLANE_M = 0.02
@@ -102,9 +102,16 @@ class CameraModel:
         return self.width_px, self.height_px
 
     @property
+    def principal_point(self) -> tuple[float, float]:
+        """(cx, cy) in pixels: ``cx_px``, ``cy_px`` as ``__post_init__`` set them (None became the image centre)."""
+        assert self.cx_px is not None and self.cy_px is not None
+        return self.cx_px, self.cy_px
+
+    @property
     def camera_matrix(self) -> FloatArray:
         """K, 3×3 (pixels)."""
-        return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
+        cx, cy = self.principal_point
+        return np.array([[self.fx_px, 0.0, cx], [0.0, self.fy_px, cy], [0.0, 0.0, 1.0]])
 
     @property
     def dist_array(self) -> FloatArray:
@@ -140,7 +147,8 @@ class CameraModel:
         qq = np.asarray(q, dtype=float)
         r_wc = self.rotation_world_from_camera(float(qq[2]), roll_rad, pitch_rad)
         p = np.asarray(points_w, dtype=float).reshape(-1, 3)
-        return (p - self.camera_position_world(qq)) @ r_wc
+        points_c: FloatArray = (p - self.camera_position_world(qq)) @ r_wc
+        return points_c
 
     def project_camera_points(self, points_c: ArrayLike, *, distort: bool = True) -> FloatArray:
         """Camera-frame points (N, 3) with z > 0 → pixels (N, 2); with ``distort`` the lens model is applied."""
@@ -148,7 +156,8 @@ class CameraModel:
         xn = p[:, :2] / p[:, 2:3]
         if distort:
             xn = self.distort_normalised(xn)
-        return np.stack([self.fx_px * xn[:, 0] + self.cx_px, self.fy_px * xn[:, 1] + self.cy_px], axis=-1)
+        cx, cy = self.principal_point
+        return np.stack([self.fx_px * xn[:, 0] + cx, self.fy_px * xn[:, 1] + cy], axis=-1)
 
     def project_world(
         self, points_w: ArrayLike, q: ArrayLike, roll_rad: float = 0.0, pitch_rad: float = 0.0,
@@ -181,7 +190,8 @@ class CameraModel:
         pts = np.asarray(px, dtype=np.float64).reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
         out = cv2.undistortPoints(pts, self.camera_matrix, self.dist_array, None, None, None, crit)
-        return out.reshape(-1, 2)
+        # float64 in, float64 out (asarray does not copy); cv2's stub only promises an integer-or-float array
+        return np.asarray(out, dtype=np.float64).reshape(-1, 2)
 
     @cached_property
     def canvas(self) -> tuple[int, int, float, float]:
@@ -190,8 +200,9 @@ class CameraModel:
         Returns (width, height, cx, cy) of a pinhole image with the same focal lengths; the distorted image
         is sampled from it by :attr:`distortion_maps`.
         """
+        cx, cy = self.principal_point
         if not self.has_distortion:
-            return self.width_px, self.height_px, float(self.cx_px), float(self.cy_px)
+            return self.width_px, self.height_px, float(cx), float(cy)
         w, h = self.width_px, self.height_px
         xs = np.linspace(0, w - 1, 33)
         ys = np.linspace(0, h - 1, 25)
@@ -200,13 +211,13 @@ class CameraModel:
             np.stack([np.zeros_like(ys), ys], 1), np.stack([np.full_like(ys, w - 1), ys], 1),
         ])
         xn = self.undistort_pixels(border)
-        u = self.fx_px * xn[:, 0] + self.cx_px
-        v = self.fy_px * xn[:, 1] + self.cy_px
+        u = self.fx_px * xn[:, 0] + cx
+        v = self.fy_px * xn[:, 1] + cy
         pad_l = max(0, math.ceil(-u.min()) + 2)
         pad_r = max(0, math.ceil(u.max() - (w - 1)) + 2)
         pad_t = max(0, math.ceil(-v.min()) + 2)
         pad_b = max(0, math.ceil(v.max() - (h - 1)) + 2)
-        return w + pad_l + pad_r, h + pad_t + pad_b, float(self.cx_px) + pad_l, float(self.cy_px) + pad_t
+        return w + pad_l + pad_r, h + pad_t + pad_b, float(cx) + pad_l, float(cy) + pad_t
 
     @property
     def canvas_matrix(self) -> FloatArray:

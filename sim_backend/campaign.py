@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,6 +60,18 @@ PAPER_RESULTS: dict[str, dict[str, float]] = {
 }
 
 
+class SimOverrides(TypedDict, total=False):
+    """Fields of :class:`~sim_backend.batch_sim.SimConfig` a campaign sets (the rest keep their defaults)."""
+
+    ds_max: float
+    ds_rel: float
+    max_steps: int
+    ds_min: float
+    level_tol: float
+    actuation_noise: float
+    record: int
+
+
 @dataclass(frozen=True)
 class CampaignSpec:
     """Everything that defines a campaign; written into summary.json so a result says how it was made."""
@@ -80,7 +92,7 @@ class CampaignSpec:
     phi_start_max: float = 0.98
     min_start_distance_m: float = 0.3
     nav: dict[str, float] = field(default_factory=dict)
-    sim: dict[str, float] = field(default_factory=dict)
+    sim: SimOverrides = field(default_factory=lambda: SimOverrides())
 
     def __post_init__(self) -> None:
         if self.problem not in PROBLEMS:
@@ -102,7 +114,8 @@ class CampaignSpec:
 
 def build_navigation(spec: CampaignSpec) -> NavigationFunction:
     """The navigation function of each problem with its defaults (overridable through ``spec.nav``)."""
-    kw = dict(spec.nav)
+    # the overrides are forwarded by field name; the navigation functions check their values
+    kw: dict[str, Any] = dict(spec.nav)
     if spec.problem == "norm":
         return NormNavigation(**kw)
     if spec.problem == "single-beacon":
@@ -137,7 +150,8 @@ def sample_starts(spec: CampaignSpec, nav: NavigationFunction, rng: np.random.Ge
     n = spec.runs
     if spec.problem == "norm":
         v = rng.standard_normal((n, 3))
-        return 5.0 * v / np.linalg.norm(v, axis=1, keepdims=True) + nav.goal
+        on_sphere: FloatArray = 5.0 * v / np.linalg.norm(v, axis=1, keepdims=True) + nav.goal
+        return on_sphere
     if spec.problem == "single-beacon":
         lo, hi = np.array([-4.0, -4.0, -np.pi]), np.array([4.0, 4.0, np.pi])
     else:
@@ -159,9 +173,9 @@ def sample_starts(spec: CampaignSpec, nav: NavigationFunction, rng: np.random.Ge
 
 
 def _hybrid_params(spec: CampaignSpec) -> HybridParams:
-    return HybridParams(
-        gamma=spec.gamma, delta=spec.delta, epsilon=spec.epsilon, beta=spec.beta, phi_target=spec.phi_target
-    )
+    epsilon, beta, phi_target = spec.epsilon, spec.beta, spec.phi_target
+    assert epsilon is not None and beta is not None and phi_target is not None  # __post_init__ set the defaults
+    return HybridParams(gamma=spec.gamma, delta=spec.delta, epsilon=epsilon, beta=beta, phi_target=phi_target)
 
 
 def bearing_noise_sensor(nav: ThreeBeaconNavigation, noise_rad: float) -> SenseFn:
@@ -181,7 +195,7 @@ def bearing_noise_sensor(nav: ThreeBeaconNavigation, noise_rad: float) -> SenseF
 def _run_chunk(spec: CampaignSpec, q0: FloatArray, seed: int) -> BatchResult:
     nav = build_navigation(spec)
     sigma = build_sigma(spec, nav)
-    sim = {**spec.sim}
+    sim: SimOverrides = {**spec.sim}
     if spec.actuation_noise > 0:
         sim["actuation_noise"] = spec.actuation_noise
     cfg = SimConfig(**sim)

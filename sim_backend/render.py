@@ -162,20 +162,20 @@ class RenderedFrame:
 
 def _near_color(bgr: BGR, rng: np.random.Generator) -> BGR:
     """A colour near ``bgr`` but outside its class: hue turned by 22–40°, or saturation halved."""
-    hsv = cv2.cvtColor(np.uint8([[bgr]]), cv2.COLOR_BGR2HSV_FULL)[0, 0].astype(int)  # hue 0..255
+    hsv = cv2.cvtColor(np.array([[bgr]], dtype=np.uint8), cv2.COLOR_BGR2HSV_FULL)[0, 0].astype(int)  # hue 0..255
     if rng.random() < 0.7:
         turn = int(rng.uniform(16, 28)) * (1 if rng.random() < 0.5 else -1)  # 256 units per turn → 22–40°
         hsv[0] = (hsv[0] + turn) % 256
     else:
         hsv[1] = int(hsv[1] * rng.uniform(0.35, 0.55))
     hsv[2] = int(np.clip(hsv[2] * rng.uniform(0.8, 1.2), 40, 230))
-    out = cv2.cvtColor(np.uint8([[hsv]]), cv2.COLOR_HSV2BGR_FULL)[0, 0]
+    out = cv2.cvtColor(np.array([[hsv]], dtype=np.uint8), cv2.COLOR_HSV2BGR_FULL)[0, 0]
     return int(out[0]), int(out[1]), int(out[2])
 
 
 def _chroma(bgr: BGR) -> NDArray[np.float64]:
     """Brightness-invariant chroma ((U − 128)/Y, (V − 128)/Y) of a colour (as vision.color_lut projects)."""
-    y, u, v = cv2.cvtColor(np.uint8([[bgr]]), cv2.COLOR_BGR2YUV)[0, 0].astype(float)
+    y, u, v = cv2.cvtColor(np.array([[bgr]], dtype=np.uint8), cv2.COLOR_BGR2YUV)[0, 0].astype(float)
     return np.array([(u - 128) / (y + 1), (v - 128) / (y + 1)])
 
 
@@ -340,6 +340,7 @@ class Renderer:
         labels_c = self._buf["labels"]
         labels_c.fill(0)
         boxes = self._objects_into(canvas, labels_c, r_wc, c_w)
+        image: np.ndarray
         if cam.distortion_maps is None:
             image = canvas
             labels = labels_c.copy()
@@ -360,7 +361,8 @@ class Renderer:
             if roi is None:
                 continue
             x0, y0, x1, y1 = roi
-            m = cv2.moments(cv2.compare(labels[y0:y1, x0:x1], i + 1, cv2.CMP_EQ), binaryImage=True)
+            # cv2's stub types src2 as an array only; compare() takes a scalar at run time
+            m = cv2.moments(cv2.compare(labels[y0:y1, x0:x1], i + 1, cv2.CMP_EQ), binaryImage=True)  # type: ignore[call-overload]
             if m["m00"] > 0:
                 areas[i] = m["m00"]
                 centroids[i] = (m["m10"] / m["m00"] + x0, m["m01"] / m["m00"] + y0)
@@ -675,7 +677,7 @@ def render_checkerboard(
         if (i + j) % 2 == 0:
             y0, x0 = (i + 1) * ppsq, (j + 1) * ppsq
             tex[y0:y0 + ppsq, x0:x0 + ppsq] = 25
-    tex = cv2.cvtColor(tex, cv2.COLOR_GRAY2BGR)
+    tex_bgr = cv2.cvtColor(tex, cv2.COLOR_GRAY2BGR)
     rmat, _ = cv2.Rodrigues(np.array(view.rvec, dtype=float))
     t = np.array(view.tvec, dtype=float)
     s = square_m / ppsq
@@ -689,7 +691,7 @@ def render_checkerboard(
     rng = np.random.default_rng([seed, 13])
     bg = np.full((h, w, 3), 120, np.uint8)
     bg = np.clip(bg + 40 * _smooth_noise(rng, (h, w), (4, 5))[..., None], 0, 255).astype(np.uint8)
-    canvas = cv2.warpPerspective(tex, hom, (w, h), dst=bg, flags=cv2.INTER_AREA, borderMode=cv2.BORDER_TRANSPARENT)
+    canvas = cv2.warpPerspective(tex_bgr, hom, (w, h), dst=bg, flags=cv2.INTER_AREA, borderMode=cv2.BORDER_TRANSPARENT)
     image = cam.apply_distortion(canvas)
     if blur_sigma_px > 0:
         image = cv2.GaussianBlur(image, (0, 0), blur_sigma_px)
@@ -701,11 +703,14 @@ def render_checkerboard(
     return image, corners
 
 
+_NONE = np.array(None, dtype=object)  # np.where's fill for NaN: None in JSON (numpy's stub takes no bare None)
+
+
 def render_info(frame: RenderedFrame) -> dict[str, Any]:
     """Ground truth of a frame as plain JSON-able values (for logs and tests)."""
     return {
         "q": frame.q.tolist(), "zeta_true": frame.zeta_true.tolist(),
-        "centroids_px": np.where(np.isnan(frame.centroids_px), None, frame.centroids_px).tolist(),
+        "centroids_px": np.where(np.isnan(frame.centroids_px), _NONE, frame.centroids_px).tolist(),
         "areas_px": frame.areas_px.tolist(),
     }
 

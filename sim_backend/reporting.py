@@ -129,8 +129,8 @@ def write_figures(result: CampaignResult, out: Path, max_traj: int = 6) -> list[
         axes[0].legend(fontsize=8)
         axes[0].set_ylabel("state")
         axes[1].semilogy(s, np.maximum(np.array(t.phi), 1e-12), "k")
-        mode = np.array(t.mode)
-        for k in np.flatnonzero(np.diff(mode) != 0):
+        modes = np.array(t.mode)
+        for k in np.flatnonzero(np.diff(modes) != 0):
             axes[1].axvline(s[k + 1], color="r", lw=0.8)
         axes[1].set_ylabel("φ (energy)")
         axes[1].set_xlabel("arc length s in (m, m, rad) — switches in red")

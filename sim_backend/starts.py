@@ -76,7 +76,7 @@ def read_starts(path: str) -> list[Pose]:
                 raise ValueError(f"{path}:{i}: expected three numbers x y theta, got {line.strip()!r}") from None
             if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
                 raise ValueError(f"{path}:{i}: expected three finite numbers x y theta, got {line.strip()!r}")
-            out.append(vals)  # type: ignore[arg-type]
+            out.append(vals)
     if not out:
         raise ValueError(f"{path}: no start poses in it")
     return out

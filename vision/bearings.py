@@ -45,7 +45,7 @@ def undistort_to_normalised(centroids_px: ArrayLike, camera_matrix: ArrayLike, d
     pts = np.asarray(centroids_px, dtype=np.float64).reshape(-1, 1, 2)
     out = cv2.undistortPoints(pts, np.asarray(camera_matrix, dtype=np.float64),
                               np.asarray(dist_coeffs, dtype=np.float64), criteria=_UNDISTORT_CRITERIA)
-    return out.reshape(-1, 2)
+    return np.asarray(out, dtype=np.float64).reshape(-1, 2)
 
 
 def roll_slope(x: ArrayLike, y: ArrayLike) -> float:
@@ -82,7 +82,7 @@ def line_offset(x: ArrayLike, y: ArrayLike, slope: float) -> FloatArray:
 
 def bearings_from_iota(iota_right: ArrayLike) -> FloatArray:
     """Eq. 58 in our convention: ζ = π/2 − arctan(x), x the corrected coordinate positive to the right."""
-    return np.pi / 2 - np.arctan(np.asarray(iota_right, dtype=float))
+    return np.asarray(np.pi / 2 - np.arctan(np.asarray(iota_right, dtype=np.float64)), dtype=np.float64)
 
 
 def bearings_from_normalised(

@@ -60,7 +60,7 @@ def find_board_corners(image: np.ndarray, board: tuple[int, int]) -> NDArray[np.
     found, corners = cv2.findChessboardCorners(gray, board, flags=flags)
     if not found:
         return None
-    return cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), _SUBPIX_CRITERIA)
+    return np.asarray(cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), _SUBPIX_CRITERIA), dtype=np.float32)
 
 
 def list_images(directory: str | Path) -> list[Path]:
@@ -119,5 +119,6 @@ def calibrate_camera(
         )
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     rms, k, d, _, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None, flags=flags)
-    calib = CameraCalibration(size[0], size[1], k, np.asarray(d, dtype=float).reshape(1, -1)[:, :5])
+    k64 = np.asarray(k, dtype=np.float64)
+    calib = CameraCalibration(size[0], size[1], k64, np.asarray(d, dtype=np.float64).reshape(1, -1)[:, :5])
     return CalibrationResult(calib, float(rms), tuple(used), tuple(rejected))

@@ -117,7 +117,7 @@ class ColorTable:
 
     def classify_yuv(self, yuv: np.ndarray) -> NDArray[np.uint8]:
         """Per-pixel labels of an 8-bit YUV image (as produced by ``cv2.COLOR_BGR2YUV``)."""
-        return np.take(self._flat, flat_index(yuv))  # type: ignore[attr-defined,no-any-return]
+        return np.take(self._flat, flat_index(yuv))  # type: ignore[attr-defined]
 
     def expanded(self) -> NDArray[np.uint8]:
         """The same decisions as a full 256³ table (16 MB; for benchmarks and cross-checks)."""
@@ -158,10 +158,12 @@ def learn_class(yuv_pixels: NDArray[np.uint8], params: ClassParams) -> tuple[NDA
     if not keep.any():
         keep = counts > 0
     occ = keep.astype(np.uint8)
-    occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))  # "simply connected" volume
+    closed = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))  # a "simply connected" volume
+    occ = np.asarray(closed, dtype=np.uint8)
     m = params.chroma_margin_bins
     if m > 0:
-        occ = cv2.dilate(occ, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1)))
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1))
+        occ = np.asarray(cv2.dilate(occ, kernel), dtype=np.uint8)
     y_lo, y_hi = np.percentile(px[:, 0], [0.5, 99.5])
     lo = max(params.min_luma, y_lo * params.luma_spread[0])
     hi = min(255.0, y_hi * params.luma_spread[1])
@@ -259,7 +261,7 @@ def load_color_table(path: str | Path, expected_classes: Sequence[str] | None = 
     if "summaries" in data:
         try:
             raw = json.loads(str(data["summaries"]))
-            summaries = tuple(ClassSummary(s["name"], int(s["n_pixels"]), tuple(s["luma_range"]),  # type: ignore[arg-type]
+            summaries = tuple(ClassSummary(s["name"], int(s["n_pixels"]), tuple(s["luma_range"]),
                                            int(s["chroma_bins"]), int(s["table_cells"])) for s in raw)
         except (ValueError, KeyError, TypeError) as e:
             raise ColorTableError(f"{p}: field 'summaries' is not valid: {e}") from e

@@ -277,15 +277,16 @@ class BeaconPipeline:
             near = blob.mask
         else:
             # the blob's pixels upsampled to full resolution and grown by one pixel on every side
-            up = cv2.resize(blob.mask, (bw * s, bh * s), interpolation=cv2.INTER_NEAREST)
-            up = cv2.dilate(cv2.copyMakeBorder(up, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0), _K3)
+            grown = cv2.resize(blob.mask, (bw * s, bh * s), interpolation=cv2.INTER_NEAREST)
+            grown = cv2.dilate(cv2.copyMakeBorder(grown, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0), _K3)
+            up = np.asarray(grown, dtype=np.uint8)
             gx0, gy0 = x * s - 1, y * s - 1  # full-resolution position of up[0, 0]
             x0, y0 = max(0, gx0), max(0, gy0)
             x1, y1 = min(fw, gx0 + up.shape[1]), min(fh, gy0 + up.shape[0])
             near = up[y0 - gy0:y1 - gy0, x0 - gx0:x1 - gx0]
         hh, ww = near.shape
         lab = self.colors.classify(frame[y0:y0 + hh, x0:x0 + ww])
-        mask = cv2.bitwise_and(near, cv2.compare(lab, cls, cv2.CMP_EQ))
+        mask = cv2.bitwise_and(near, cv2.compare(lab, cls, cv2.CMP_EQ))  # type: ignore[call-overload]  # cv2 stub: a scalar src2 is valid
         mom = cv2.moments(mask, binaryImage=True)
         if mom["m00"] <= 0:
             return None

@@ -83,7 +83,7 @@ def _echo(node: Node, args: argparse.Namespace) -> int:
                 )
                 printed += 1
         finally:
-            token_sub.undeclare()
+            token_sub.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub leaves undeclare() unannotated
     else:
         expr = full_key_expr(node.robot_id, args.keyexpr, "**")
         sub = node.subscribe_any(expr, delivery="fifo", capacity=1024, max_age_s=args.max_age)

@@ -98,7 +98,7 @@ def is_stop(reason: gp.StopReason | None = None) -> Callable[[ReceivedFrame], bo
             frame = gp.decode(f.arbitration_id, f.data)
         except gp.ProtocolError:
             return False
-        return reason is None or frame.reason is reason  # type: ignore[union-attr]
+        return reason is None or (isinstance(frame, gp.StopFrame) and frame.reason is reason)
 
     return pred
 
@@ -174,7 +174,7 @@ class Recorder:
     def __init__(
         self,
         session: Any,
-        stream: keys.Stream,
+        stream: keys.Stream[Any],
         robot_id: str = ROBOT,
         maxlen: int = 50_000,
         process: str | None = None,
@@ -380,7 +380,7 @@ class Graph:
         self.state = self._recorder(keys.CONTROL_STATE)
         self.poses = self._recorder(keys.POSE)
 
-    def _recorder(self, stream: keys.Stream) -> Recorder:
+    def _recorder(self, stream: keys.Stream[Any]) -> Recorder:
         r = Recorder(self.session, stream, self.spec.robot_id)
         self._recorders.append(r)
         return r

@@ -528,7 +528,7 @@ def open_flight_recorder(cfg: RobotConfig, path: str, config_sources: list[str])
         raise TelemetryError(f"--record {path}: {e}") from e
 
 
-def recorded_key(robot_id: str, stream: keys.Stream, message: Message) -> str:
+def recorded_key(robot_id: str, stream: keys.Stream[Any], message: Message) -> str:
     """The key a message was published on (health: the publishing process's own key)."""
     if "{process}" in stream.suffix:
         return stream.key(robot_id, message.source)

@@ -58,7 +58,7 @@ def camera_model(cfg: RobotConfig) -> CameraModel:
         fy_px=c.fy_px,
         cx_px=c.cx_px,
         cy_px=c.cy_px,
-        dist_coeffs=tuple(c.distortion),
+        dist_coeffs=c.distortion,
         mount_height_m=c.mount_height_m,
         mount_roll_rad=c.mount_roll_rad,
         mount_pitch_rad=c.mount_pitch_rad,
@@ -71,7 +71,7 @@ def renderer_factory(cfg: RobotConfig) -> Callable[[], Renderer]:
     def build() -> Renderer:
         lm = cfg.landmark
         styles = tuple(
-            BeaconStyle(radius_m=lm.beacon_radius_m, height_m=2.0 * lm.beacon_height_m, bgr=tuple(bgr))
+            BeaconStyle(radius_m=lm.beacon_radius_m, height_m=2.0 * lm.beacon_height_m, bgr=bgr)
             for bgr in lm.beacon_colors_bgr
         )
         return Renderer(camera_model(cfg), Scene(landmark=landmark(cfg), beacons=styles))  # type: ignore[arg-type]
