@@ -27,7 +27,10 @@ from runtime.config import ConfigError, RobotConfig, add_config_arguments, confi
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("start", nargs=3, type=float, metavar=("X", "Y", "THETA"), help="start pose: x_m y_m theta_rad")
+    # three positionals, not nargs=3 with a tuple metavar: Python 3.11's help formatter fails on that
+    p.add_argument("x", type=float, metavar="X", help="start x_m")
+    p.add_argument("y", type=float, metavar="Y", help="start y_m")
+    p.add_argument("theta", type=float, metavar="THETA", help="start theta_rad")
     p.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "THETA"), default=None,
                    help="goal pose (default: [supervisor] goal)")
     p.add_argument("--objective", choices=OBJECTIVES, default="planar",
@@ -65,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = config_from_args(args)
     except ConfigError as e:
         return _fail(str(e), 2)
-    start = tuple(float(v) for v in args.start)
+    start = (args.x, args.y, args.theta)
     goal = tuple(float(v) for v in (args.goal if args.goal is not None else cfg.supervisor.goal))
     if not all(math.isfinite(v) for v in (*start, *goal)):
         return _fail(f"start and goal must be finite, got {list(start)}, {list(goal)}", 2)
