@@ -199,7 +199,8 @@ class GaitCommandInput:
     forward_mps: forward speed along body +y (m/s); turn_radps: yaw rate, counter-clockwise (rad/s);
     stop: stand still (STOP on the bus); seq: the source's sequence number (increasing);
     stamp_s: the source's monotonic time of the command (s); replayed: decided on replayed data (a recording
-    played back), refused unless the configuration says the bus is the simulated backend.
+    played back), refused unless the configuration says the bus is the simulated backend; frame_stamp_s: the
+    capture stamp of the camera frame the command was decided on (same clock), for the latency's CAN leg.
     """
 
     forward_mps: float
@@ -208,6 +209,7 @@ class GaitCommandInput:
     seq: int
     stamp_s: float
     replayed: bool = False
+    frame_stamp_s: float | None = None
 
 
 class CommandRejection(StrEnum):
@@ -266,6 +268,20 @@ class OutgoingFrame:
     encoded: gp.EncodedFrame
     frame: gp.Frame
     command_seq: int | None = None
+
+
+@dataclass(frozen=True)
+class FirstSend:
+    """When the bus took the first frame (GAIT_CMD or STOP) built from one command: the CAN leg of the latency."""
+
+    command_seq: int
+    frame_stamp_s: float | None
+    """capture stamp of the frame the command was decided on (None: the source did not say)"""
+    sent_s: float
+
+
+RECENT_SENDS = 16
+"""First sends kept for the snapshot: > 1.5 s of commands at 10 Hz status and 30 Hz commands (ring)."""
 
 
 @dataclass(frozen=True)
@@ -336,6 +352,8 @@ class DriverSnapshot:
     measured_forward_mps: float | None
     measured_turn_radps: float | None
     counters: CounterTable
+    recent_sends: tuple[FirstSend, ...] = ()
+    """the last :data:`RECENT_SENDS` first sends of a command, oldest first"""
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
@@ -387,6 +405,7 @@ class GaitDriverCore:
         self._last_stop_s = -math.inf
         self._last_hb_s = -math.inf
         self._last_sent: SentCommand | None = None
+        self._sends: collections.deque[FirstSend] = collections.deque(maxlen=RECENT_SENDS)
         self._state = gp.DriverState.IDLE
         self._heartbeat_ok = False
         self._counters = DriverCounters()
@@ -539,6 +558,13 @@ class GaitDriverCore:
         if self._send_faults and self._send_fault_clear_at == math.inf:
             self._send_fault_clear_at = now + self.config.send_fault_hold_s
         frame = out.frame
+        cmd = self._last_cmd
+        first = out.command_seq is not None and (not self._sends or self._sends[-1].command_seq != out.command_seq)
+        decided = isinstance(frame, gp.GaitCommandFrame) or (
+            isinstance(frame, gp.StopFrame) and frame.reason is gp.StopReason.COMMANDED
+        )  # the frame the command asked for, not a STOP of the driver's own (deadman, fault, shutdown)
+        if first and decided and cmd is not None and cmd.seq == out.command_seq:
+            self._sends.append(FirstSend(cmd.seq, cmd.frame_stamp_s, now))
         if isinstance(frame, gp.GaitCommandFrame):
             q = self._quantised
             payload = (frame.mode, frame.forward_mps, frame.turn_radps)
@@ -722,6 +748,7 @@ class GaitDriverCore:
             measured_forward_mps=motor.forward_mps if motor else None,
             measured_turn_radps=motor.turn_radps if motor else None,
             counters=counters,
+            recent_sends=tuple(self._sends),
         )
 
 

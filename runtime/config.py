@@ -492,6 +492,8 @@ class TelemetrySection(_Section, frozen=True):
     serve: Annotated[bool, knob("serve a live viewer over gRPC (rerun connects to it)")] = False
     entity_rate_hz: Annotated[RateHz, knob("at most this many logs per entity per second")] = 15.0
     image_rate_hz: Annotated[RateHz, knob("camera images at most this often")] = 10.0
+    latency_budget_ms: Annotated[Positive, knob(
+        "drawn beside the per-frame latency plots (capture → bearings, pose, command, CAN frame)")] = 10.0
     memory_limit_mb: Annotated[int, Meta(ge=16), knob("memory the gRPC server keeps for viewers")] = 256
 
 

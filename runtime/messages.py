@@ -260,6 +260,9 @@ class DriverStatus(Message, frozen=True, kw_only=True):
     heartbeat_age_s: Annotated[float, Meta(ge=0)] | None = None
     """Age of the motor stack's last status frame; None if none was ever received."""
     counters: Counters = {}
+    sends: Annotated[tuple[tuple[U64, U64, U64], ...], Meta(max_length=32)] = ()
+    """The latest first puts on the bus of a command (its first GAIT_CMD or STOP), oldest first, as (command
+    seq, capture stamp of the frame it was decided on, when the bus took it) in ns: the latency's CAN leg."""
 
 
 class SimTruth(Message, frozen=True, kw_only=True):

@@ -49,6 +49,7 @@ def command_input(msg: GaitCommand) -> GaitCommandInput:
         seq=msg.seq,
         stamp_s=msg.stamp_ns / 1e9,
         replayed=msg.replayed,
+        frame_stamp_s=None if msg.frame_stamp_ns is None else msg.frame_stamp_ns / 1e9,
     )
 
 
@@ -77,6 +78,11 @@ def status_fields(status: DriverSnapshot) -> dict[str, Any]:
         "command_age_s": None if status.command_age_s is None else max(0.0, status.command_age_s),
         "heartbeat_age_s": None if status.heartbeat_age_s is None else max(0.0, status.heartbeat_age_s),
         "counters": flatten_counters(status.counters),
+        "sends": tuple(
+            (s.command_seq, round(s.frame_stamp_s * 1e9), round(s.sent_s * 1e9))
+            for s in status.recent_sends
+            if s.frame_stamp_s is not None and s.command_seq >= 0
+        ),
     }
 
 

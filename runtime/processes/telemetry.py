@@ -10,14 +10,17 @@ started, taken from each message's own stamp — the capture stamp for frames an
 - ``world/estimate/{pose,path}`` (pose/estimate): estimated pose and trajectory;
 - ``plots/{phi,log10_phi,mode,xi,sigma}`` (control/state): φ, ξ, σ and the mode code over time;
 - ``plots/command/*``, ``plots/driver/*`` (drive/command, drive/status): commanded and sent speeds, command age;
-- ``plots/latency/*`` (bearings, pose, command): per-frame latency from capture to each hop, ms;
+- ``plots/latency/*`` (bearings, pose, command, can): latency from the frame's capture to each hop, ms, for
+  every frame (never rate-limited), the CAN leg from the driver's first put of each command on the bus
+  (DriverStatus ``sends``), beside ``budget_ms`` (``[telemetry] latency_budget_ms``);
 - ``log/events``: mode changes, driver state changes, processes appearing, disappearing or unhealthy;
 - ``config/robot``, ``config/calibration``: logged once (static), so a recording says how it was made.
 
-Bounded: every entity is rate-limited to ``[telemetry] entity_rate_hz`` (images to ``image_rate_hz``; the
-trajectories are re-logged at 1 Hz and hold at most :data:`TRAIL_POINTS` points), frames are taken from a
-ring(1) subscription (only the newest is ever held), other streams from bounded queues, and the live viewer's
-gRPC server keeps at most ``[telemetry] memory_limit_mb``. Every call is guarded by ``is_enabled()``.
+Bounded: every entity but the latency series is rate-limited to ``[telemetry] entity_rate_hz`` (images to
+``image_rate_hz``; the trajectories are re-logged at 1 Hz and hold at most :data:`TRAIL_POINTS` points),
+frames are taken from a ring(1) subscription (only the newest is ever held), other streams from bounded
+queues, and the live viewer's gRPC server keeps at most ``[telemetry] memory_limit_mb``. Every call is
+guarded by ``is_enabled()``.
 Rerun's analytics are switched off before the SDK is used (the equivalent of ``rerun analytics disable``).
 """
 
@@ -219,7 +222,7 @@ def blueprint() -> Any:
                 rrb.Vertical(
                     rrb.Spatial3DView(origin="world", name="top view"),
                     rrb.TimeSeriesView(origin="plots/command", name="commands"),
-                    rrb.TimeSeriesView(origin="plots/latency", name="latency (ms)"),
+                    rrb.TimeSeriesView(origin="plots/latency", name="latency per frame (ms) vs budget"),
                 ),
             ),
             rrb.TextLogView(origin="log", name="events"),
@@ -242,6 +245,8 @@ class TelemetryLogger:
         self.limit = RateLimiter(cfg.telemetry.entity_rate_hz)
         self.image_limit = RateLimiter(cfg.telemetry.image_rate_hz)
         self.trail_limit = RateLimiter(TRAIL_RATE_HZ)
+        self.sends_logged: deque[tuple[int, int]] = deque(maxlen=64)  # CAN leg, logged
+        self.budget_ms = cfg.telemetry.latency_budget_ms
         self.truth_trail = Trail()
         self.estimate_trail = Trail()
         self.colors = [bgr_to_rgb(c) for c in cfg.landmark.beacon_colors_bgr]
@@ -263,6 +268,13 @@ class TelemetryLogger:
     def _log(self, entity: str, archetype: Any, *, static: bool = False) -> None:
         self.rec.log(entity, archetype, static=static)
         self.logged += 1
+
+    def _latency(self, entity: str, value: float | None) -> None:
+        """A latency sample: every one is logged (never rate-limited), with the budget beside it."""
+        if value is None or not math.isfinite(value):
+            return
+        self._log(entity, self.rr.Scalars(value))
+        self._log("plots/latency/budget_ms", self.rr.Scalars(self.budget_ms))
 
     def _scalar(self, entity: str, value: float | None, now_s: float) -> None:
         if value is None or not math.isfinite(value) or not self.limit.allow(entity, now_s):
@@ -317,6 +329,8 @@ class TelemetryLogger:
             "plots/latency/bearings_ms": "capture → bearings",
             "plots/latency/pose_ms": "capture → pose",
             "plots/latency/command_ms": "capture → gait command",
+            "plots/latency/can_ms": "capture → CAN frame (the driver's first put of the command)",
+            "plots/latency/budget_ms": "budget ([telemetry] latency_budget_ms)",
         }
         for entity, name in styles.items():
             self._log(entity, rr.SeriesLines(names=name), static=True)
@@ -361,11 +375,11 @@ class TelemetryLogger:
                 labels = [b.status] * len(pts)
                 colors = [(255, 255, 0)] * len(pts)
             self._log("camera/blobs", self.rr.Points2D(pts, radii=4.0, labels=labels, colors=colors))
-        self._scalar("plots/latency/bearings_ms", latency_ms(b.stamp_ns, b.frame_stamp_ns), now_s)
+        self._latency("plots/latency/bearings_ms", latency_ms(b.stamp_ns, b.frame_stamp_ns))
 
     def on_pose(self, p: PoseEstimate, now_s: float) -> None:
         self._time(p.frame_stamp_ns)
-        self._scalar("plots/latency/pose_ms", latency_ms(p.stamp_ns, p.frame_stamp_ns), now_s)
+        self._latency("plots/latency/pose_ms", latency_ms(p.stamp_ns, p.frame_stamp_ns))
         if not p.valid or p.x_m is None or p.y_m is None or p.theta_rad is None:
             return
         self.estimate_trail.add(p.x_m, p.y_m)
@@ -408,8 +422,7 @@ class TelemetryLogger:
         self._time(c.stamp_ns)
         self._scalar("plots/command/forward_mps", c.forward_mps, now_s)
         self._scalar("plots/command/turn_radps", c.turn_radps, now_s)
-        lat = latency_ms(c.stamp_ns, c.frame_stamp_ns)
-        self._scalar("plots/latency/command_ms", lat, now_s)
+        self._latency("plots/latency/command_ms", latency_ms(c.stamp_ns, c.frame_stamp_ns))
 
     def on_driver(self, d: DriverStatus, now_s: float) -> None:
         self._time(d.stamp_ns)
@@ -420,10 +433,12 @@ class TelemetryLogger:
         self._scalar("plots/driver/sent_forward_mps", d.last_sent_forward_mps, now_s)
         self._scalar("plots/driver/sent_turn_radps", d.last_sent_turn_radps, now_s)
         self._scalar("plots/driver/command_age_s", d.command_age_s, now_s)
-        for key in ("latency_capture_to_can_ms", "capture_to_can_us"):
-            if key in d.counters:
-                scale = 1e-3 if key.endswith("_us") else 1.0
-                self._scalar("plots/latency/can_ms", d.counters[key] * scale, now_s)
+        for seq, frame_stamp_ns, sent_ns in d.sends:  # the CAN leg, one sample per command put on the bus
+            if (seq, frame_stamp_ns) in self.sends_logged:
+                continue
+            self.sends_logged.append((seq, frame_stamp_ns))
+            self._time(frame_stamp_ns)
+            self._latency("plots/latency/can_ms", latency_ms(sent_ns, frame_stamp_ns))
 
     def on_truth(self, t: SimTruth, now_s: float) -> None:
         self._time(t.stamp_ns)

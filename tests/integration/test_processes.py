@@ -286,7 +286,9 @@ def test_pose_estimate_is_valid_only_from_fresh_ok_invertible_bearings() -> None
 
 
 def test_driver_status_and_commands_map_onto_the_messages() -> None:
-    from drivers.gait_driver import GaitDriverConfig, GaitDriverCore
+    from drivers import gait_protocol as gp
+    from drivers.can_bus import ReceivedFrame
+    from drivers.gait_driver import FrameKind, GaitDriverConfig, GaitDriverCore
     from runtime.messages import DriverStatus as DriverStatusMessage
     from runtime.processes.driver_node import command_input, flatten_counters, status_fields
 
@@ -296,6 +298,21 @@ def test_driver_status_and_commands_map_onto_the_messages() -> None:
     assert fields["last_sent_stop"] and fields["command_age_s"] is None
     assert fields["counters"]["frames_sent.STOP"] == 0 and all(isinstance(v, int) for v in fields["counters"].values())
     encode(DriverStatusMessage(**_header(1), **fields))
+    assert fields["sends"] == ()
+    # the CAN leg: a command decided on a frame captured at 100.10 s, first on the bus at 100.16 s
+    core = GaitDriverCore(GaitDriverConfig(use_source_stamp=False), 100.0)
+    heard = gp.encode(gp.MotorStatusFrame(gp.MotorState.STANDING, gp.GaitMode.STAND, 0.0, 0.0, 0, 0))
+    core.on_frame(ReceivedFrame(heard.arbitration_id, heard.data), 100.1)  # the motor stack is there
+    msg = GaitCommand(**_header(1), speed_level=2, forward_mps=0.2, turn_radps=0.0, frame_stamp_ns=100_100_000_000)
+    assert core.on_command(command_input(msg), 100.15).accepted
+    out = core.poll(100.16)
+    assert out is not None and out.kind is FrameKind.GAIT_CMD and out.command_seq == msg.seq
+    core.on_sent(out, 100.16)
+    while (more := core.poll(100.17)) is not None:
+        core.on_sent(more, 100.17)  # a heartbeat, not a put of the command: not counted
+    sends = status_fields(core.status(100.18))["sends"]
+    assert sends == ((msg.seq, 100_100_000_000, 100_160_000_000),)
+    encode(DriverStatusMessage(**_header(1), **status_fields(core.status(100.18))))
     nested = {"a": {"b": 2, "c": {"d": 3}}, "e": 1.5, "f": True, "g": 4}
     assert flatten_counters(nested) == {"a.b": 2, "a.c.d": 3, "g": 4}
     msg = GaitCommand(source="supervisor", seq=9, stamp_ns=2_500_000_000, speed_level=-1, forward_mps=-0.1,

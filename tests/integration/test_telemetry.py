@@ -119,6 +119,7 @@ def flood(cfg_path: Path, seconds: float) -> dict[str, int]:
                 last_sent_turn_radps=0.1,
                 last_sent_stop=False,
                 command_age_s=0.01,
+                sends=((k, now - 6_000_000, now),),  # the CAN leg: this command's frame went out 6 ms after capture
             )
             sent["states"] += 1
             k += 1
@@ -174,6 +175,8 @@ def test_recording_is_valid_complete_and_rate_limited(router, node_config, spawn
         "/plots/command/forward_mps",
         "/plots/driver/sent_forward_mps",
         "/plots/latency/command_ms",
+        "/plots/latency/can_ms",
+        "/plots/latency/budget_ms",
         "/log/events",
         "/config/robot",
         "/config/calibration",
@@ -183,6 +186,8 @@ def test_recording_is_valid_complete_and_rate_limited(router, node_config, spawn
     assert sent["frames"] > 2 * IMAGE_RATE_HZ * FLOOD_S
     assert rows["/camera/image"] <= IMAGE_RATE_HZ * span_s + 2
     assert rows["/plots/phi"] <= ENTITY_RATE_HZ * span_s + 2
+    # latency at full rate: every command's CAN leg is logged, not rate-limited like the other plots
+    assert rows["/plots/latency/can_ms"] > 2 * ENTITY_RATE_HZ * span_s, rows["/plots/latency/can_ms"]
     assert rows["/world/truth/path"] <= span_s + 2  # trajectories are re-logged at 1 Hz
     # mode changes and driver state changes are events, each logged once
     log = text_of(rrd, "/log/events")
