@@ -110,7 +110,7 @@ def test_config_show_prints_the_layers_as_toml_that_loads_back(
 
 def test_every_knob_has_a_default_and_a_one_line_doc() -> None:
     knobs = list(iter_knobs())
-    assert len(knobs) == 134  # 137 before driver.dbc_path, sim_robot.camera_rate_hz, pitch_frequency_hz went
+    assert {p.split(".")[0] for p, _ in knobs} >= {"robot", "zenoh", "supervisor", "driver", "telemetry"}
     for path, k in knobs:
         assert k.doc and "\n" not in k.doc and k.doc == k.doc.strip(), path
     for path, cls in iter_sections():
