@@ -12,6 +12,7 @@ TOPICS = {
     "runtime": "bench.runtime_latency",
     "start-anywhere": "bench.start_anywhere",
     "safety": "bench.safety",
+    "campaign": "bench.campaign_speed",
 }
 
 
