@@ -492,6 +492,8 @@ class TelemetrySection(_Section, frozen=True):
     serve: Annotated[bool, knob("serve a live viewer over gRPC (rerun connects to it)")] = False
     entity_rate_hz: Annotated[RateHz, knob("at most this many logs per entity per second")] = 15.0
     image_rate_hz: Annotated[RateHz, knob("camera images at most this often")] = 10.0
+    foxglove_channels: Annotated[bool, knob(
+        "MCAP recordings also carry Foxglove channels: images, transforms, the scene (docs/recording.md)")] = True
     latency_budget_ms: Annotated[Positive, knob(
         "drawn beside the per-frame latency plots (capture → bearings, pose, command, CAN frame)")] = 10.0
     memory_limit_mb: Annotated[int, Meta(ge=16), knob("memory the gRPC server keeps for viewers")] = 256
@@ -841,6 +843,10 @@ def _line_of(lines: Mapping[tuple[str, ...], int], steps: tuple[str, ...]) -> in
 
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``section.field=value`` → (["section", "field"], value); the value is TOML, else a string."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:  # undecodable argv bytes arrive as lone surrogates; a file must be UTF-8 too
+        raise ConfigError(f"--set {text!r}: not UTF-8 text") from None
     name, sep, raw = text.partition("=")
     parts = [p.strip() for p in name.strip().split(".")]
     if not sep or not all(parts):
@@ -1012,6 +1018,11 @@ def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -
     layers = [] if path is None else [_file_layer(_read_text(path), str(path))]
     layers += [_override_layer(rank, text) for rank, text in enumerate(overrides, start=2)]
     return _load(layers)
+
+
+def load_config_text(text: str, label: str = "robot.toml") -> RobotConfig:
+    """Like :func:`load_config` for a file whose text is ``text`` (already decoded); errors name ``label``."""
+    return _load([_file_layer(text, label)])
 
 
 def default_config() -> RobotConfig:

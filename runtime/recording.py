@@ -6,7 +6,10 @@ encoding ``jsonschema``, schema name = the type tag, e.g. ``PoseEstimate``) and 
 (message encoding ``json``; bytes such as ``CameraFrame.data`` are base64 strings). The first message of the
 file, on the channel ``rhex/provenance``, says what produced the recording: package version, git revision,
 host, Python, start time, the sha256 of every file the processes loaded, their effective configuration,
-the frames policy, and whether it is a replay. docs/recording.md describes the format.
+the frames policy, and whether it is a replay. With ``foxglove=True`` the recorder also writes channels in
+Foxglove's own schemas (``foxglove.CompressedImage``, ``foxglove.FrameTransform``, ``foxglove.SceneUpdate``,
+topics ``/foxglove/...``; :mod:`runtime.foxglove`) so that Foxglove shows images and a 3D scene; they are
+derived from the recorded messages and the reader keeps them apart. docs/recording.md describes the format.
 
 * :class:`Recorder` writes a recording (a context manager; never overwrites a file unless ``force=True``).
 * :func:`provenance` builds the caller's part of the provenance record; :func:`file_sha256` hashes a file.
@@ -38,6 +41,7 @@ import msgspec
 from mcap.reader import McapReader, make_reader
 from mcap.writer import CompressionType, Writer
 
+from runtime import foxglove as fg
 from runtime.messages import (
     MESSAGE_TYPES,
     SCHEMA_VERSION,
@@ -51,13 +55,20 @@ from runtime.messages import validate as validate_message
 
 FORMAT = "rhex-servo-recording"
 """The provenance's ``format`` field: what marks an MCAP file as one of ours."""
-FORMAT_VERSION = 1
-"""Version of the recording layout (channels, provenance fields). Bump it on an incompatible change."""
+FORMAT_VERSION = 2
+"""Version of the recording layout (channels, provenance fields). Bump it on an incompatible change.
+
+2: may hold Foxglove-schema channels (``foxglove.*`` schemas on ``/foxglove/...`` topics), which a reader of 1
+would take for unknown message types. 1: only rhex-servo channels; still read."""
+READABLE_FORMAT_VERSIONS = (1, 2)
+"""The layouts this build reads (1 is 2 without Foxglove channels)."""
 PROVENANCE_KEY = "rhex/provenance"
 """Channel of the provenance record (outside every robot's ``rhex/<robot_id>/`` key space)."""
 PROVENANCE_SCHEMA_NAME = "RecordingProvenance"
 SUMMARY_METADATA = "rhex-servo/summary"
 """Name of the MCAP metadata record written on close: message counts and skipped frames per key."""
+SUMMARY_FOXGLOVE = "foxglove_messages"
+"""Field of the summary metadata: Foxglove messages written per topic (JSON object)."""
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 MAGIC = b"\x89MCAP0\r\n"
@@ -298,6 +309,12 @@ class Recorder:
     (:func:`parse_frames_policy`); skipped frames are counted in :attr:`frames_skipped` and in the summary.
     The file is created exclusively: an existing file raises :class:`RecordingExistsError` unless ``force``.
 
+    ``foxglove``: also write Foxglove-schema channels derived from what is recorded (the kept frames as JPEG
+    images, the valid pose estimates and the true poses as transforms, the trajectories; see
+    :class:`runtime.foxglove.FoxgloveConverter`), counted in :attr:`foxglove_counts`, not in :attr:`counts`.
+    ``foxglove_scene``: the beacons and goal to draw (:func:`runtime.foxglove.scene_for` of the run's
+    configuration); needs ``foxglove``. Off by default here; the graph's telemetry and the twin turn it on.
+
     :meth:`record` is thread-safe. Messages are buffered per chunk (``chunk_size`` bytes, compressed with
     ``compression``) until the chunk is full, :meth:`flush` or :meth:`close`; a process killed without
     closing leaves a file without its footer, which :func:`read_recording` refuses (``mcap recover`` repairs it).
@@ -312,10 +329,16 @@ class Recorder:
         force: bool = False,
         chunk_size: int = 256 * 1024,
         compression: Literal["zstd", "lz4", "none"] = "zstd",
+        foxglove: bool = False,
+        foxglove_scene: fg.Scene | None = None,
     ) -> None:
         self.path = Path(path)
         self.frames_every = parse_frames_policy(frames_policy)
         self.frames_policy = frames_policy
+        if foxglove_scene is not None and not foxglove:
+            raise ValueError("foxglove_scene without foxglove=True: the scene would not be written")
+        self._converter = fg.FoxgloveConverter(foxglove_scene) if foxglove else None
+        self.foxglove = foxglove
         clash = [k for k in _RECORDER_FIELDS if k in provenance]
         if clash:
             raise ValueError(f"provenance: {', '.join(clash)} set by the Recorder, not the caller")
@@ -349,6 +372,12 @@ class Recorder:
         """Messages written per key (the provenance not included)."""
         self.frames_skipped: Counter[str] = Counter()
         """CameraFrame messages not written because of the frames policy, per key."""
+        self.foxglove_counts: Counter[str] = Counter()
+        """Foxglove-schema messages written per topic (``foxglove=True``)."""
+        self._foxglove_lock = threading.Lock()  # the converter's state; taken before, never inside, self._lock
+        self._foxglove_schemas: dict[str, int] = {}
+        self._foxglove_channels: dict[str, int] = {}
+        self._last_log_time = 0  # the latest log time written: where the final trajectory update goes
         try:
             self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
             self._writer.start(profile="", library=f"rhex-servo {_package_version() or '?'} (mcap python)")
@@ -390,7 +419,8 @@ class Recorder:
         ``publish_time`` is the message's ``stamp_ns``; ``log_time`` is ``log_time_ns`` (when the recorder got
         it, on ``time.monotonic_ns()``) or, if None, ``stamp_ns``. The MCAP ``sequence`` is ``seq`` mod 2³²
         (the field has 32 bits). The message is validated first (MessageError if it is invalid or has a
-        non-finite float, which JSON cannot carry) so that everything written reads back.
+        non-finite float, which JSON cannot carry) so that everything written reads back. With ``foxglove``,
+        the Foxglove messages derived from it are written at the same log time (a skipped frame gives none).
         """
         if not isinstance(message, Message) or type(message) not in _JSON_DECODERS:
             raise TypeError(f"record: not a runtime.messages message type: {type(message).__name__}")
@@ -411,6 +441,11 @@ class Recorder:
                     self.frames_skipped[key] += 1
                     return False
         data = _JSON_ENCODER.encode(message)  # outside the lock: a frame is ~1 MB of base64
+        derived: list[tuple[fg.FoxgloveMessage, bytes]] = []
+        if self._converter is not None:
+            with self._foxglove_lock:  # JPEG encoding happens here, outside the writer's lock
+                self._check_open()
+                derived = [(f, _JSON_ENCODER.encode(f.document)) for f in self._converter.convert(message, log_time)]
         with self._lock:
             self._check_open()
             self._writer.add_message(
@@ -421,7 +456,31 @@ class Recorder:
                 sequence=message.seq % 2**32,
             )
             self.counts[key] += 1
+            self._last_log_time = max(self._last_log_time, log_time)
+            self._write_foxglove(derived, log_time)
         return True
+
+    def _write_foxglove(self, derived: list[tuple[fg.FoxgloveMessage, bytes]], log_time: int) -> None:
+        """Write Foxglove messages (under self._lock), registering their schema and channel on first use."""
+        for message, data in derived:
+            channel = self._foxglove_channels.get(message.topic)
+            if channel is None:
+                schema = self._foxglove_schemas.get(message.schema_name)
+                if schema is None:
+                    schema = self._writer.register_schema(
+                        message.schema_name, SCHEMA_ENCODING, fg.schema_data(message.schema_name)
+                    )
+                    self._foxglove_schemas[message.schema_name] = schema
+                channel = self._writer.register_channel(message.topic, MESSAGE_ENCODING, schema)
+                self._foxglove_channels[message.topic] = channel
+            self._writer.add_message(
+                channel,
+                log_time=log_time,
+                data=data,
+                publish_time=message.publish_time_ns,
+                sequence=self.foxglove_counts[message.topic] % 2**32,
+            )
+            self.foxglove_counts[message.topic] += 1
 
     def _check_open(self) -> None:
         if self._closed:
@@ -437,6 +496,7 @@ class Recorder:
             "messages": dict(self.counts),
             "frames_skipped": dict(self.frames_skipped),
             "frames_policy": self.frames_policy,
+            SUMMARY_FOXGLOVE: dict(self.foxglove_counts),
         }
 
     def flush(self) -> None:
@@ -450,12 +510,21 @@ class Recorder:
         return self._closed
 
     def close(self) -> None:
-        """Write the summary metadata, the MCAP summary section and footer, and close the file. Idempotent."""
+        """Write the summary metadata, the MCAP summary section and footer, and close the file. Idempotent.
+
+        With ``foxglove``, the last trajectory update comes first if points came after the one last written."""
+        final: list[tuple[fg.FoxgloveMessage, bytes]] = []
+        if self._converter is not None:
+            with self._foxglove_lock:
+                if not self._closed:
+                    final = [(f, _JSON_ENCODER.encode(f.document)) for f in self._converter.finish()]
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             try:
+                if final:
+                    self._write_foxglove(final, self._last_log_time)
                 summary = self._summary()
                 self._writer.add_metadata(
                     SUMMARY_METADATA,
@@ -463,6 +532,7 @@ class Recorder:
                         "messages": msgspec.json.encode(summary["messages"]).decode(),
                         "frames_skipped": msgspec.json.encode(summary["frames_skipped"]).decode(),
                         "frames_policy": self.frames_policy,
+                        SUMMARY_FOXGLOVE: msgspec.json.encode(summary[SUMMARY_FOXGLOVE]).decode(),
                         "finished_unix_ns": str(time.time_ns()),
                         "finished_monotonic_ns": str(time.monotonic_ns()),
                     },
@@ -508,7 +578,9 @@ class Recording:
 
     ``provenance``: the provenance record as a dict (all fields, also those the caller added).
     ``summary``: what the Recorder stored on close (``messages`` and ``frames_skipped`` per key), or None.
-    ``channels``: key → type tags recorded on it (sorted). Each method opens the file anew (nothing is held open).
+    ``channels``: key → type tags recorded on it (sorted). ``foxglove_channels``: topic → schema name of the
+    Foxglove-schema channels (``foxglove.*`` schemas), which :meth:`messages` and :meth:`counts` leave out.
+    Each method opens the file anew (nothing is held open).
     """
 
     def __init__(self, path: Path) -> None:
@@ -532,10 +604,16 @@ class Recording:
         except Exception as e:  # the mcap library fails in many ways on a corrupt file: all are one error here
             raise RecordingError(f"{path}: corrupt MCAP file ({_one_line(e)})") from None
         self.channels: dict[str, list[str]] = {}
+        self.foxglove_channels: dict[str, str] = {}
+        self._foxglove_ids: set[int] = set()
         for channel in self._channel_records.values():
             if channel.topic == PROVENANCE_KEY:
                 continue
             schema = self._schemas.get(channel.schema_id)
+            if schema is not None and schema.name.startswith(fg.SCHEMA_PREFIX):
+                self.foxglove_channels[channel.topic] = schema.name
+                self._foxglove_ids.add(channel.id)
+                continue
             self.channels.setdefault(channel.topic, []).append(schema.name if schema else "")
         for names in self.channels.values():
             names.sort()
@@ -559,10 +637,10 @@ class Recording:
             raise RecordingError(f"{self.path}: provenance is not JSON ({e})") from None
         if not isinstance(raw, dict) or raw.get("format") != FORMAT:
             raise RecordingError(f"{self.path}: provenance without format {FORMAT!r} (not a rhex-servo recording)")
-        if raw.get("format_version") != FORMAT_VERSION:
+        if raw.get("format_version") not in READABLE_FORMAT_VERSIONS:
             raise RecordingError(
                 f"{self.path}: recording format version {raw.get('format_version')!r}, "
-                f"this build reads {FORMAT_VERSION}"
+                f"this build reads {' and '.join(map(str, READABLE_FORMAT_VERSIONS))}"
             )
         if raw.get("schema_version") != SCHEMA_VERSION:
             raise RecordingError(
@@ -579,7 +657,7 @@ class Recording:
         for metadata in reader.iter_metadata():
             if metadata.name == SUMMARY_METADATA:
                 out: dict[str, Any] = dict(metadata.metadata)
-                for field in ("messages", "frames_skipped"):
+                for field in ("messages", "frames_skipped", SUMMARY_FOXGLOVE):
                     if field in out:
                         out[field] = msgspec.json.decode(out[field])
                 return out
@@ -591,21 +669,32 @@ class Recording:
         return bool(self.provenance.get("replayed"))
 
     def counts(self) -> dict[str, int]:
-        """Messages per key according to the file's statistics record (the provenance not included)."""
+        """Messages per key according to the file's statistics record (neither the provenance nor Foxglove's)."""
+        return self._stat_counts_by_topic(foxglove_channels=False)
+
+    def foxglove_counts(self) -> dict[str, int]:
+        """Foxglove-schema messages per topic according to the file's statistics record."""
+        return self._stat_counts_by_topic(foxglove_channels=True)
+
+    def _stat_counts_by_topic(self, *, foxglove_channels: bool) -> dict[str, int]:
         out: Counter[str] = Counter()
         for channel_id, n in (self._stat_counts or {}).items():
             channel = self._channel_records.get(channel_id)
-            if channel is not None and channel.topic != PROVENANCE_KEY:
+            if channel is None or channel.topic == PROVENANCE_KEY:
+                continue
+            if (channel_id in self._foxglove_ids) == foxglove_channels:
                 out[channel.topic] += n
         return dict(out)
 
-    def _iter_raw(self, keys: Iterable[str] | None) -> Iterator[tuple[Any, Any, Any]]:
+    def _iter_raw(
+        self, keys: Iterable[str] | None, *, foxglove_channels: bool = False
+    ) -> Iterator[tuple[Any, Any, Any]]:
         topics = None if keys is None else [k for k in keys if k != PROVENANCE_KEY]
         try:
             with open(self.path, "rb") as f:
                 reader = make_reader(f, validate_crcs=True)
                 for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
-                    if channel.topic != PROVENANCE_KEY:
+                    if channel.topic != PROVENANCE_KEY and (channel.id in self._foxglove_ids) == foxglove_channels:
                         yield schema, channel, message
         except RecordingError:
             raise
@@ -637,7 +726,8 @@ class Recording:
         """Every message (or those of ``keys``) in log-time order, decoded into its msgspec type.
 
         The type is the channel's schema name (the type tag); decoding applies the type's constraints and
-        :func:`runtime.messages.validate`, so a message that does not match raises RecordingError.
+        :func:`runtime.messages.validate`, so a message that does not match raises RecordingError. Foxglove-schema
+        channels are not among them (:meth:`foxglove_messages`).
         """
         types: dict[int, type[Message]] = {}
         for schema, channel, record in self._iter_raw(keys):
@@ -648,6 +738,50 @@ class Recording:
                 channel.topic, self._decode(message_type, channel, record), record.publish_time, record.log_time
             )
 
+    def foxglove_messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, Any, int]]:
+        """(topic, schema name, decoded JSON document, log time) of every Foxglove-schema message (or those of
+        ``topics``), in log-time order."""
+        for schema, channel, record in self._iter_raw(topics, foxglove_channels=True):
+            try:
+                document = msgspec.json.decode(record.data)
+            except msgspec.DecodeError as e:
+                raise RecordingError(
+                    f"{self.path}: message on {channel.topic!r} at log time {record.log_time} is not JSON ({e})"
+                ) from None
+            yield channel.topic, schema.name, document, record.log_time
+
+    def validate_foxglove(self) -> dict[str, int]:
+        """Check every Foxglove-schema message against its channel's schema; return the messages per topic.
+
+        Each channel must be ``jsonschema``/``json`` and its schema valid JSON that
+        :func:`runtime.foxglove.validate` can apply (the subset Foxglove's schemas use); each message must
+        match it (types, ranges, enumerated values, base64 data). Raises RecordingError at the first problem.
+        """
+        schemas: dict[int, dict[str, Any]] = {}
+        for channel_id in self._foxglove_ids:
+            channel = self._channel_records[channel_id]
+            schema = self._schemas[channel.schema_id]
+            if schema.encoding != SCHEMA_ENCODING or channel.message_encoding != MESSAGE_ENCODING:
+                raise RecordingError(f"{self.path}: channel {channel.topic!r} is not jsonschema/json")
+            try:
+                schemas[channel_id] = msgspec.json.decode(schema.data)
+            except msgspec.DecodeError as e:
+                raise RecordingError(f"{self.path}: schema {schema.name!r} is not JSON ({e})") from None
+        counts: Counter[str] = Counter()
+        for schema, channel, record in self._iter_raw(None, foxglove_channels=True):
+            try:
+                fg.validate(msgspec.json.decode(record.data), schemas[channel.id])
+            except (msgspec.DecodeError, fg.FoxgloveSchemaError) as e:
+                raise RecordingError(
+                    f"{self.path}: message on {channel.topic!r} at log time {record.log_time} does not match "
+                    f"schema {schema.name}: {' '.join(str(e).split())[:200]}"
+                ) from None
+            counts[channel.topic] += 1
+        expected = self.foxglove_counts()
+        if self._stat_counts is not None and dict(counts) != expected:
+            raise RecordingError(f"{self.path}: read {dict(counts)} Foxglove messages, the statistics say {expected}")
+        return dict(counts)
+
     def validate(self) -> dict[str, int]:
         """Check every message against its channel's schema; return the number of messages per key.
 
@@ -656,10 +790,11 @@ class Recording:
         decode into that type — msgspec enforces every constraint the JSON Schema states (types, ranges,
         patterns, lengths, required and unknown fields) — and pass :func:`runtime.messages.validate` (finite
         floats, cross-field checks that JSON Schema cannot state) with ``version`` = SCHEMA_VERSION. The
-        counts must equal the file's statistics. Raises RecordingError at the first problem.
+        counts must equal the file's statistics. The Foxglove-schema channels are checked too
+        (:meth:`validate_foxglove`), but not counted here. Raises RecordingError at the first problem.
         """
         for channel in self._channel_records.values():
-            if channel.topic == PROVENANCE_KEY:
+            if channel.topic == PROVENANCE_KEY or channel.id in self._foxglove_ids:
                 continue
             schema = self._schemas.get(channel.schema_id)
             message_type = self._type_of(schema, channel)
@@ -684,6 +819,7 @@ class Recording:
         expected = self.counts()
         if self._stat_counts is not None and dict(counts) != expected:
             raise RecordingError(f"{self.path}: read {dict(counts)} messages per key, the statistics say {expected}")
+        self.validate_foxglove()
         return dict(counts)
 
 

@@ -470,13 +470,16 @@ def record_twin(
     """One twin run written to an MCAP flight recording (the format of ``up --record RUN.mcap``, on the
     simulated clock: ``provenance.clock`` says so and ``sim_t0_ns`` is its origin)."""
     from runtime.config import config_to_dict
+    from runtime.foxglove import scene_for
     from runtime.recording import Recorder, provenance
 
     prov = provenance(configs={"graph": config_to_dict(cfg)})
     prov.update(clock="simulated", sim_t0_ns=T0_NS,
                 twin={"start": list(start), "level": level, "seed": seed, "duration_s": duration_s,
                       "disturbances": asdict(disturbances or Disturbances())})  # fmt: skip
-    with Recorder(path, provenance=prov, frames_policy="none", force=force) as rec:
+    foxglove = cfg.telemetry.foxglove_channels
+    with Recorder(path, provenance=prov, frames_policy="none", force=force, foxglove=foxglove,
+                  foxglove_scene=scene_for(cfg) if foxglove else None) as rec:  # fmt: skip
         twin = Twin(cfg, start, level=level, seed=seed, disturbances=disturbances, recorder=rec)
         return twin.run(duration_s)
 

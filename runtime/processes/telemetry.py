@@ -270,11 +270,10 @@ class TelemetryLogger:
         self.logged += 1
 
     def _latency(self, entity: str, value: float | None) -> None:
-        """A latency sample: every one is logged (never rate-limited), with the budget beside it."""
+        """A latency sample: every one is logged (never rate-limited)."""
         if value is None or not math.isfinite(value):
             return
         self._log(entity, self.rr.Scalars(value))
-        self._log("plots/latency/budget_ms", self.rr.Scalars(self.budget_ms))
 
     def _scalar(self, entity: str, value: float | None, now_s: float) -> None:
         if value is None or not math.isfinite(value) or not self.limit.allow(entity, now_s):
@@ -376,6 +375,7 @@ class TelemetryLogger:
                 colors = [(255, 255, 0)] * len(pts)
             self._log("camera/blobs", self.rr.Points2D(pts, radii=4.0, labels=labels, colors=colors))
         self._latency("plots/latency/bearings_ms", latency_ms(b.stamp_ns, b.frame_stamp_ns))
+        self._latency("plots/latency/budget_ms", self.budget_ms)  # once a frame, beside the hops
 
     def on_pose(self, p: PoseEstimate, now_s: float) -> None:
         self._time(p.frame_stamp_ns)
@@ -519,7 +519,12 @@ from a ring(1) subscription (never a queue of images), so under load some are sk
 
 
 def open_flight_recorder(cfg: RobotConfig, path: str, config_sources: list[str]) -> Any:
-    """An MCAP flight recorder (runtime.recording) with the run's provenance: the files loaded, the config."""
+    """An MCAP flight recorder (runtime.recording) with the run's provenance: the files loaded, the config.
+
+    ``[telemetry] foxglove_channels``: also the Foxglove-schema channels (images, transforms, the landmark, goal
+    and trajectories of this configuration; runtime/foxglove.py), so that the file opens in Foxglove as images
+    and a 3D scene."""
+    from runtime.foxglove import scene_for
     from runtime.recording import Recorder, RecordingError, provenance
 
     target = Path(path)
@@ -538,7 +543,11 @@ def open_flight_recorder(cfg: RobotConfig, path: str, config_sources: list[str])
     try:
         prov = provenance(files, {"graph": config_to_dict(cfg)})
         prov["config_sources"] = list(config_sources)
-        return Recorder(target, provenance=prov, frames_policy=MCAP_FRAMES_POLICY)
+        foxglove = cfg.telemetry.foxglove_channels
+        scene = scene_for(cfg) if foxglove else None
+        return Recorder(
+            target, provenance=prov, frames_policy=MCAP_FRAMES_POLICY, foxglove=foxglove, foxglove_scene=scene
+        )
     except (OSError, ValueError, RecordingError) as e:
         raise TelemetryError(f"--record {path}: {e}") from e
 

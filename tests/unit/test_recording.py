@@ -675,3 +675,190 @@ def test_a_recorder_killed_before_close_leaves_a_truncated_file(tmp_path: Path) 
             read += 1
     assert read == 21  # the provenance and the 20 messages: what `mcap recover` would salvage
     assert read_recording(path).validate() == {key: 20}
+
+
+# --- Foxglove-schema channels -----------------------------------------------------------------------------------
+
+
+def _foxglove_inputs() -> list[tuple[str, Message, int]]:
+    """A 3 s run at 20 Hz: frames (64 × 48), truth walking along its heading, poses (every 7th invalid), a goal."""
+    import numpy as np
+
+    u, v = np.meshgrid(np.arange(64), np.arange(48))
+    image = np.stack([4 * u % 256, 5 * v % 256, (2 * u + 3 * v) % 256], axis=-1).astype(np.uint8).tobytes()
+    out: list[tuple[str, Message, int]] = []
+    for i in range(60):
+        t = 3_000_000_000 + i * 50_000_000
+        h: dict[str, Any] = {**H, "seq": i, "stamp_ns": t}
+        theta = 0.3 + 0.01 * i
+        x, y = -0.4 - 0.002 * i, -2.0 + 0.006 * i
+        frame = CameraFrame(**h, width=64, height=48, capture_stamp_ns=t - 1000, data=image)
+        out.append((FRAME_KEY, frame, t + 1))
+        truth = SimTruth(**h, x_m=x, y_m=y, theta_rad=theta, visible=(True, True, True))
+        out.append((keys.SIM_TRUTH.key(ROBOT), truth, t + 2))
+        pose = (
+            PoseEstimate(**h, valid=False, status="MISSING_BEACON", bearings_seq=i, bearings_stamp_ns=t,
+                         frame_stamp_ns=t - 1000)
+            if i % 7 == 3
+            else PoseEstimate(**h, valid=True, status="OK", x_m=x + 0.01, y_m=y, theta_rad=theta + 0.02,
+                              bearings_seq=i, bearings_stamp_ns=t, frame_stamp_ns=t - 1000)
+        )  # fmt: skip
+        out.append((keys.POSE.key(ROBOT), pose, t + 3))
+        if i == 40:
+            state = ControllerState(**h, mode="f2", u_forward_mps=0.1, u_turn_radps=0.0, goal=(0.2, -1.4, 0.5))
+            out.append((keys.CONTROL_STATE.key(ROBOT), state, t + 4))
+    return out
+
+
+def _record_foxglove_inputs(path: Path, **recorder_args: Any) -> list[tuple[str, Message, int]]:
+    inputs = _foxglove_inputs()
+    with Recorder(path, provenance=_prov(), **recorder_args) as recorder:
+        for key, message, log_time in inputs:
+            recorder.record(key, message, log_time)
+    return inputs
+
+
+def _rotate(q: dict[str, float], v: tuple[float, float, float]) -> tuple[float, float, float]:
+    """q v q* written out as a rotation matrix (independently of runtime.foxglove.rotate)."""
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    m = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    return (sum(m[0][i] * v[i] for i in range(3)), sum(m[1][i] * v[i] for i in range(3)),
+            sum(m[2][i] * v[i] for i in range(3)))  # fmt: skip
+
+
+def test_foxglove_channels_open_as_images_transforms_and_scene(tmp_path: Path) -> None:
+    import itertools
+    import math
+
+    import cv2
+    import numpy as np
+
+    from runtime import foxglove as fg
+
+    cfg = default_config()
+    path = tmp_path / "foxglove.mcap"
+    inputs = _record_foxglove_inputs(path, frames_policy="every:10", foxglove=True, foxglove_scene=fg.scene_for(cfg))
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None
+        records = [(s, c, m) for s, c, m in reader.iter_messages() if c.topic.startswith("/foxglove/")]
+    topics = {c.topic: (s.name, s.encoding, c.message_encoding) for s, c, _ in records if s is not None}
+    assert topics == {
+        "/foxglove/camera/image": ("foxglove.CompressedImage", "jsonschema", "json"),
+        "/foxglove/pose/estimate": ("foxglove.FrameTransform", "jsonschema", "json"),
+        "/foxglove/pose/truth": ("foxglove.FrameTransform", "jsonschema", "json"),
+        "/foxglove/scene/landmark": ("foxglove.SceneUpdate", "jsonschema", "json"),
+        "/foxglove/scene/robot": ("foxglove.SceneUpdate", "jsonschema", "json"),
+        "/foxglove/scene/trajectory": ("foxglove.SceneUpdate", "jsonschema", "json"),
+    }
+    by_topic: dict[str, list[tuple[dict[str, Any], int]]] = {}
+    for schema, channel, message in records:
+        assert schema is not None and schema.data == fg.schema_data(schema.name)  # Foxglove's published schema
+        document = json.loads(message.data)
+        fg.validate(document, json.loads(schema.data), complete=True)  # the channel's own schema, every field set
+        by_topic.setdefault(channel.topic, []).append((document, message.log_time))
+
+    frames = [m for k, m, _ in inputs if k == FRAME_KEY]
+    images = by_topic["/foxglove/camera/image"]
+    assert len(images) == len(frames[::10]) == 6  # the frames the policy keeps, no others
+    for (document, _), frame in zip(images, frames[::10], strict=True):
+        assert isinstance(frame, CameraFrame)
+        decoded = cv2.imdecode(np.frombuffer(base64.b64decode(document["data"]), np.uint8), cv2.IMREAD_COLOR)
+        assert decoded is not None and decoded.shape == (frame.height, frame.width, 3)
+        assert np.abs(decoded.astype(float) - np.frombuffer(frame.data, np.uint8).reshape(48, 64, 3)).mean() < 6
+        assert document["timestamp"] == {"sec": frame.capture_stamp_ns // 10**9, "nsec": frame.capture_stamp_ns % 10**9}
+
+    for topic, key, child in (
+        ("/foxglove/pose/estimate", keys.POSE.key(ROBOT), "base_estimate"),
+        ("/foxglove/pose/truth", keys.SIM_TRUTH.key(ROBOT), "base_truth"),
+    ):
+        sources = [(m, t) for k, m, t in inputs if k == key and getattr(m, "valid", True)]
+        transforms = by_topic[topic]
+        assert len(transforms) == len(sources) and len(sources) > 40
+        for (document, log_time), (source, source_log_time) in zip(transforms, sources, strict=True):
+            assert isinstance(source, PoseEstimate | SimTruth) and source.theta_rad is not None
+            assert log_time == source_log_time
+            assert document["parent_frame_id"] == "world" and document["child_frame_id"] == child
+            assert (document["translation"]["x"], document["translation"]["y"]) == (source.x_m, source.y_m)
+            forward = _rotate(document["rotation"], (0.0, 1.0, 0.0))  # body +y: where the robot walks
+            theta = source.theta_rad
+            assert forward == pytest.approx((-math.sin(theta), math.cos(theta), 0.0), abs=1e-12)
+
+    landmarks = [d for d, _ in by_topic["/foxglove/scene/landmark"]]
+    assert len(landmarks) == 2  # with the first message, then the goal the supervisor reported
+    beacons = {e["id"]: e for e in landmarks[0]["entities"]}["beacons"]["cylinders"]
+    assert len(beacons) == 3 and beacons[1]["pose"]["position"] == {"x": 0.0, "y": 0.0, "z": 0.25}
+    goal = {e["id"]: e for e in landmarks[1]["entities"]}["goal"]["arrows"][0]
+    assert goal["pose"]["position"] == {"x": 0.2, "y": -1.4, "z": 0.0}
+    assert _rotate(goal["pose"]["orientation"], (1.0, 0.0, 0.0)) == pytest.approx(
+        (-math.sin(0.5), math.cos(0.5), 0.0), abs=1e-12
+    )
+    trajectory_times = [t for _, t in by_topic["/foxglove/scene/trajectory"]]
+    assert 3 <= len(trajectory_times) <= 4  # ≤ 1 Hz over 3 s, and the last one written on close
+    assert all(b - a >= 10**9 for a, b in itertools.pairwise(trajectory_times[:-1]))  # the last: on close
+    last = {e["id"]: e for e in by_topic["/foxglove/scene/trajectory"][-1][0]["entities"]}
+    truth_points = last["trajectory/truth"]["lines"][0]["points"]
+    assert len(truth_points) == 60 and truth_points[-1]["y"] == pytest.approx(-2.0 + 0.006 * 59)
+
+    recording = read_recording(path)
+    counts = recording.validate()  # also checks the Foxglove channels against their schemas
+    assert not any(k.startswith("/foxglove/") for k in counts)
+    assert all(k.startswith("rhex/") for k in recording.channels)
+    assert recording.foxglove_channels == {t: name for t, (name, _, _) in topics.items()}
+    fox_counts = {t: len(v) for t, v in by_topic.items()}
+    assert recording.validate_foxglove() == recording.foxglove_counts() == fox_counts
+    assert recording.summary is not None and recording.summary["foxglove_messages"] == fox_counts
+    assert [t for t, _, _, _ in recording.foxglove_messages()] == [c.topic for _, c, _ in records]
+
+
+def test_foxglove_channels_leave_the_recorders_own_channels_as_they_were(tmp_path: Path) -> None:
+    plain, with_foxglove = tmp_path / "plain.mcap", tmp_path / "foxglove.mcap"
+    _record_foxglove_inputs(plain, frames_policy="every:10")
+    _record_foxglove_inputs(with_foxglove, frames_policy="every:10", foxglove=True)
+
+    def own(path: Path) -> list[tuple[str, str, bytes, int, int, int]]:
+        with open(path, "rb") as f:
+            return [(c.topic, s.name if s else "", m.data, m.log_time, m.publish_time, m.sequence)
+                    for s, c, m in make_reader(f).iter_messages() if c.topic.startswith("rhex/rhex1/")]  # fmt: skip
+
+    assert own(plain) == own(with_foxglove) and len(own(plain)) > 100
+    a, b = read_recording(plain), read_recording(with_foxglove)
+    assert list(a.messages()) == list(b.messages())
+    assert a.validate() == b.validate() and a.counts() == b.counts() and a.channels == b.channels
+    assert a.foxglove_channels == {} and a.validate_foxglove() == {}
+    assert b.summary is not None and b.summary["messages"] == a.counts()
+
+
+def test_a_foxglove_message_that_does_not_match_its_schema_is_caught(tmp_path: Path) -> None:
+    from runtime import foxglove as fg
+
+    good = fg.frame_transform(0.1, 0.2, 0.3, 5, "base_truth")
+    bad = {**good, "timestamp": {"sec": 0, "nsec": 2_000_000_000}}
+    schema = fg.schema_data(fg.FRAME_TRANSFORM)
+    path = tmp_path / "bad-foxglove.mcap"
+    records = [("/foxglove/pose/truth", fg.FRAME_TRANSFORM, schema, json.dumps(d).encode()) for d in (good, bad)]
+    _with_provenance(tmp_path, path, [_gait_record({}), *records])
+    recording = read_recording(path)
+    assert recording.foxglove_channels == {"/foxglove/pose/truth": fg.FRAME_TRANSFORM}
+    assert [m.message.seq for m in recording.messages()] == [1]  # the rhex-servo messages still read
+    with pytest.raises(RecordingError) as error:
+        recording.validate()
+    text = _first_line_names(error, path)
+    assert "/foxglove/pose/truth" in text and "nsec" in text and "maximum" in text
+
+
+def test_foxglove_scene_needs_foxglove_and_format_1_still_reads(tmp_path: Path) -> None:
+    from runtime import foxglove as fg
+
+    with pytest.raises(ValueError, match="foxglove"):
+        Recorder(tmp_path / "x.mcap", provenance=_prov(), foxglove_scene=fg.Scene(goal=(0.0, 0.0, 0.0)))
+    assert not (tmp_path / "x.mcap").exists()
+    old = tmp_path / "v1.mcap"
+    prov = (PROVENANCE_KEY, PROVENANCE_SCHEMA_NAME, _provenance_schema(), _provenance_data(tmp_path, format_version=1))
+    _hand_written(old, [prov, _gait_record({})])
+    assert read_recording(old).validate() == {keys.GAIT_COMMAND.key(ROBOT): 1}
