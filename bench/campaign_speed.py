@@ -18,8 +18,9 @@ import sys
 import time
 from pathlib import Path
 
+from runtime.figures import machine
 from runtime.progress import Progress, add_quiet_argument
-from runtime.stack_campaign import StackSpec, machine, run_stack
+from runtime.stack_campaign import StackSpec, run_stack
 from runtime.twin import LEVELS
 
 TARGETS = {"bearings": (10_000, 600.0), "pixels": (300, 900.0)}

@@ -20,17 +20,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from runtime.figures import machine, stats
 from sim_backend.starts import draw_starts
 
 REGIONS = ("box", "disc")
@@ -88,13 +84,6 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     needed_search = sum(1 for r in rows if r["outcome"] and r["outcome"].get("tried"))
     no_pose = sum(1 for r in rows if any("no valid pose" in e for e in r["errors"]))
 
-    def stats(v: list[float]) -> dict[str, float] | None:
-        if not v:
-            return None
-        a = np.asarray(v, dtype=float)
-        return {"mean": round(float(a.mean()), 4), "median": round(float(np.median(a)), 4),
-                "p90": round(float(np.percentile(a, 90)), 4), "max": round(float(a.max()), 4)}
-
     return {
         "runs": n,
         "counts": counts,
@@ -112,12 +101,6 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             for r in rows if r["result"] != "reached"
         ],
     }
-
-
-def machine() -> str:
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
-    return (f"{platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-            f"load average {load[0]:.2f} at start")
 
 
 def report(args: argparse.Namespace, summary: dict[str, Any], rows: list[dict[str, Any]], where: str) -> str:

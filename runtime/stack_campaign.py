@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import platform
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -30,6 +28,7 @@ import numpy as np
 
 from runtime.config import RobotConfig, load_config
 from runtime.executors import open_executor, ordered_map
+from runtime.figures import machine, stats
 from runtime.processes.supervisor import plan_for
 from runtime.twin import LEVELS, Disturbances, run_twin
 from sim_backend.starts import REGIONS, draw_starts, read_starts
@@ -161,15 +160,6 @@ def run_stack(spec: StackSpec, jobs: int = 1, progress: Callable[[int, int], Non
     return rows
 
 
-def _stats(values: list[float | None]) -> dict[str, float] | None:
-    v = [x for x in values if x is not None and math.isfinite(x)]
-    if not v:
-        return None
-    a = np.asarray(v, dtype=float)
-    return {"mean": round(float(a.mean()), 4), "median": round(float(np.median(a)), 4),
-            "p90": round(float(np.percentile(a, 90)), 4), "max": round(float(a.max()), 4), "n": len(v)}  # fmt: skip
-
-
 def summarise(rows: list[dict[str, Any]], spec: StackSpec) -> dict[str, Any]:
     n = len(rows)
     counts = {r: sum(1 for x in rows if x["result"] == r) for r in RESULTS}
@@ -183,7 +173,7 @@ def summarise(rows: list[dict[str, Any]], spec: StackSpec) -> dict[str, Any]:
             by_distance[f"{lo:g}-{hi:g} m"] = {
                 "runs": len(sel),
                 "reached": len(ok),
-                "arc_length_ratio": _stats([o["arc_length_ratio"] for o in ok]),
+                "arc_length_ratio": stats([o["arc_length_ratio"] for o in ok]),
             }
     searched = [x for x in rows if x["outcome"]["tried"]]
     return {
@@ -199,14 +189,14 @@ def summarise(rows: list[dict[str, Any]], spec: StackSpec) -> dict[str, Any]:
         "searched_first": len(searched),
         "searched_first_reached": sum(1 for x in searched if x["result"] == "reached"),
         "visibility_violations": sum(1 for x in rows if x["outcome"]["visibility_lost"]),
-        "final_position_error_m": _stats([o["final_position_error_m"] for o in reached]),
-        "final_heading_error_rad": _stats([o["final_heading_error_rad"] for o in reached]),
-        "time_to_goal_s": _stats([o["duration_s"] for o in reached]),
-        "path_length_m": _stats([o["path_length_m"] for o in reached]),
-        "arc_length_ratio": _stats([o["arc_length_ratio"] for o in reached]),
-        "path_over_shortest": _stats([x.get("path_over_shortest") for x in rows if x.get("path_over_shortest")]),
-        "search_s": _stats([x["outcome"]["search_s"] for x in searched]),
-        "emergencies": _stats([float(x["outcome"]["emergencies"]) for x in rows]),
+        "final_position_error_m": stats([o["final_position_error_m"] for o in reached]),
+        "final_heading_error_rad": stats([o["final_heading_error_rad"] for o in reached]),
+        "time_to_goal_s": stats([o["duration_s"] for o in reached]),
+        "path_length_m": stats([o["path_length_m"] for o in reached]),
+        "arc_length_ratio": stats([o["arc_length_ratio"] for o in reached]),
+        "path_over_shortest": stats([x.get("path_over_shortest") for x in rows if x.get("path_over_shortest")]),
+        "search_s": stats([x["outcome"]["search_s"] for x in searched]),
+        "emergencies": stats([float(x["outcome"]["emergencies"]) for x in rows]),
         "by_start_distance": by_distance,
         "failures": [
             {"start": x["start"], "result": x["result"], "failure": x["outcome"]["failure"],
@@ -214,14 +204,8 @@ def summarise(rows: list[dict[str, Any]], spec: StackSpec) -> dict[str, Any]:
              "final_position_error_m": x["outcome"]["final_position_error_m"]}
             for x in rows if x["result"] != "reached"
         ],
-        "wall_s_per_run": _stats([x["wall_s"] for x in rows]),
+        "wall_s_per_run": stats([x["wall_s"] for x in rows]),
     }
-
-
-def machine() -> str:
-    load = os.getloadavg()
-    return (f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-            f"load average {load[0]:.2f}")  # fmt: skip
 
 
 def report(summary: dict[str, Any], command: str, where: str) -> str:
