@@ -6,6 +6,7 @@ import argparse
 import importlib
 
 TOPICS = {
+    "fuzz": "bench.fuzz",
     "control": "bench.control",
     "stable-manifold": "bench.stable_manifold",
     "vision": "bench.vision",
@@ -13,6 +14,7 @@ TOPICS = {
     "start-anywhere": "bench.start_anywhere",
     "safety": "bench.safety",
     "campaign": "bench.campaign_speed",
+    "soak": "bench.soak",
 }
 
 
