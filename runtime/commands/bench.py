@@ -15,6 +15,7 @@ TOPICS = {
     "safety": "bench.safety",
     "campaign": "bench.campaign_speed",
     "soak": "bench.soak",
+    "compare": "bench.compare_campaigns",
 }
 
 
