@@ -409,9 +409,13 @@ def encode(frame: Frame) -> EncodedFrame:
             values[signal_name] = value
         else:
             try:
-                values[signal_name] = int(kind(value))
+                member = kind(value)
             except (ValueError, TypeError):
                 raise EncodeValueError(f"{spec.name}.{signal_name}: {value!r} is not a {kind.__name__}") from None
+            # IntFlag keeps unknown bits (and maps -1 to all bits): refuse what decode() would refuse.
+            if member != value or (issubclass(kind, enum.IntFlag) and int(member) & ~_all_bits(kind)):
+                raise EncodeValueError(f"{spec.name}.{signal_name}: {value!r} is not a {kind.__name__}")
+            values[signal_name] = int(member)
     values[f"{spec.name}_CRC"] = 0
     try:
         raw = bytearray(msg.encode(values, scaling=True, padding=False, strict=True))
