@@ -11,6 +11,12 @@
    (cm, deg) from the inverse camera map by distance; status counts; variants (paper's eq. 57, pitch
    compensation, no refinement, full resolution, and the renderer's true intrinsics instead of the
    calibrated ones) on the same frames.
+4. Tracking on (``vision.tracking.BeaconTracker``, what the vision process runs) beside off: each pose is
+   also rendered 1/30 s earlier (the robot walking at 0.25 m/s and turning at 0.3 rad/s, the gait's pitch
+   and roll a little different); a fresh tracker sees that frame, then the evaluated one, which it searches
+   in the regions of interest of the first when that provably gives the same result. Its bearing errors are
+   reported beside the untracked ones, with how many frames were searched in ROIs and whether every result
+   was identical.
 
 Writes ``vision_eval.png`` and ``vision_eval.json`` to ``--out`` and prints markdown tables.
 """
@@ -24,12 +30,14 @@ import math
 import time
 from collections import Counter
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, NotRequired, TypedDict
 
 import cv2
 import numpy as np
 
+from bench.vision import result_difference
 from control.camera_map import camera_map, inverse_camera_map, wrap_angle
 from control.errors import ControlError
 from sim_backend.camera_model import CameraModel
@@ -37,8 +45,11 @@ from sim_backend.render import Disturbance, Renderer, board_views, color_samples
 from vision.camera_calibration import calibrate_camera
 from vision.color_lut import build_color_table
 from vision.pipeline import BeaconPipeline, PipelineConfig
+from vision.tracking import BeaconTracker
 
 DIST_BINS_M = (0.8, 1.5, 2.5, 3.5, 4.5, 6.0)
+FRAME_S = 1.0 / 30.0
+WALK_MPS, TURN_RADPS = 0.25, 0.3  # the motion between the tracked frame and the one before it
 _FOV_MARGIN_RAD = math.radians(3.0)
 
 
@@ -131,10 +142,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows: list[_Row] = []
     var_err: dict[str, list[float]] = {k: [] for k in variants}
     var_status: dict[str, Counter[str]] = {k: Counter() for k in variants}
+    tracked_err: list[float] = []
+    tracked_status: Counter[str] = Counter()
+    tracked_rois = tracked_same = 0
     for i, (q, dist) in enumerate(poses):
         frame = renderer.render(q, dist, seed=args.seed * 100003 + i)
+        # the frame before: 1/30 s earlier on a walk along the heading (−sin θ, cos θ), turning
+        th = float(q[2])
+        q_before = np.array([q[0] + WALK_MPS * FRAME_S * math.sin(th), q[1] - WALK_MPS * FRAME_S * math.cos(th),
+                             th - TURN_RADPS * FRAME_S])
+        d_before = replace(dist, pitch_rad=dist.pitch_rad + 0.004, roll_rad=dist.roll_rad - 0.003)
+        before = renderer.render(q_before, d_before, seed=args.seed * 100003 + i + 50_000)
+        tracker = BeaconTracker(pipes["default"])
+        tracker(before.image)
+        tracked = tracker(frame.image)
+        tracked_rois += int(tracker.last is not None and tracker.last.from_rois)
+        tracked_status[tracked.status.value] += 1
+        if tracked.ok and tracked.zeta is not None:
+            tracked_err.extend(np.degrees(np.abs(wrap_angle(tracked.zeta - frame.zeta_true))).tolist())
         for name, pipe in pipes.items():
             res = pipe(frame.image)
+            if name == "default":
+                tracked_same += int(result_difference(tracked, res) == "")
             var_status[name][res.status.value] += 1
             if res.ok and res.zeta is not None:
                 var_err[name].extend(np.degrees(np.abs(wrap_angle(res.zeta - frame.zeta_true))).tolist())
@@ -184,6 +213,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         others = ", ".join(f"{k} {v}" for k, v in sorted(st.items()) if k != "OK")
         print(f"| {name} | {st.get('OK', 0)}/{len(poses)} | {_pct(e, 50):.4f} | {_pct(e, 95):.4f} | "
               f"{summary_var[name]['max_deg']:.4f} | {others or '—'} |")
+
+    te = np.array(tracked_err)
+    dflt = summary_var["default"]
+    summary_var["default, tracked"] = {
+        "ok": tracked_status.get("OK", 0), "median_deg": _pct(te, 50), "p95_deg": _pct(te, 95),
+        "max_deg": float(te.max()) if len(te) else math.nan, "statuses": dict(tracked_status),
+        "searched_in_rois": tracked_rois, "identical_to_untracked": tracked_same}
+    print("\n| tracking | OK frames | bearing error median (deg) | p95 (deg) | max (deg) | searched in ROIs |")
+    print("|---|---|---|---|---|---|")
+    print(f"| off (default) | {dflt['ok']}/{len(poses)} | {dflt['median_deg']:.4f} | {dflt['p95_deg']:.4f} | "
+          f"{dflt['max_deg']:.4f} | — |")
+    print(f"| on | {tracked_status.get('OK', 0)}/{len(poses)} | {_pct(te, 50):.4f} | {_pct(te, 95):.4f} | "
+          f"{summary_var['default, tracked']['max_deg']:.4f} | {tracked_rois}/{len(poses)} |")
+    print(f"\nTracked results identical to untracked (every field, bit for bit): {tracked_same}/{len(poses)}")
 
     he_ok = np.array(hard_ok_err)
     print(f"\nOblique views (200 poses 72–87° off the landmark's axis, beacons hiding each other; true "

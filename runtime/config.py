@@ -352,6 +352,11 @@ class VisionSection(_Section, frozen=True):
     roll_formula: Annotated[Literal["exact", "paper"], knob(
         "roll correction: exact, or paper (eq. 57 as printed)")] = "exact"
     pitch_compensation: Annotated[bool, knob("correct the bearings for the camera's pitch (vision.bearings)")] = False
+    track_rois: Annotated[bool, knob(
+        "search the beacons' regions of interest from the last frame (same bearings, faster; replay never tracks)"
+    )] = True
+    full_search_every: Annotated[int, Meta(ge=1, le=10_000), knob(
+        "with track_rois: search the whole frame at least once in this many frames", unit="frames")] = 30
 
 
 class PoseSection(_Section, frozen=True):

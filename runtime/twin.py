@@ -65,6 +65,7 @@ from sim_backend.robot_model import RobotModel
 from sim_backend.truth import truth_fields
 from vision.pipeline import BearingResult, Status
 from vision.report import bearings_fields
+from vision.tracking import BeaconTracker
 
 T0_NS = 10**12
 """The simulated monotonic clock's start (any positive value: ages are differences)."""
@@ -261,6 +262,9 @@ class Twin:
         self.bearings_camera = BearingsCamera(cfg)
         self.renderer = wiring.renderer_factory(cfg)() if level == "pixels" else None
         self.pipeline = wiring.beacon_pipeline(cfg)[0] if level == "pixels" else None
+        self.vision: Callable[..., BearingResult] | None = self.pipeline  # tracked as the vision process does
+        if self.pipeline is not None and cfg.vision.track_rois:
+            self.vision = BeaconTracker(self.pipeline, cfg.vision.full_search_every)
         # pose, supervisor, driver
         self.landmark = wiring.landmark(cfg)
         self.supervisor = core_for(cfg)
@@ -344,11 +348,11 @@ class Twin:
         if self.level == "pixels":
             from sim_backend.render import Disturbance
 
-            assert self.renderer is not None and self.pipeline is not None
+            assert self.renderer is not None and self.vision is not None
             dist = Disturbance(roll_rad=state.roll_rad, pitch_rad=state.pitch_rad,
                                noise_sigma=self.cfg.sim_robot.pixel_noise_std)  # fmt: skip
             image = self.renderer.render(pose, dist, seed=seq).image
-            result = self.pipeline(image, name=f"twin frame {seq}")
+            result = self.vision(image, name=f"twin frame {seq}")
         else:
             result = self.bearings_camera.observe(
                 pose, state.pitch_rad, state.roll_rad, self.dist.bearing_noise_rad, self.rng

@@ -12,15 +12,22 @@ area / height² (width / height) up to perspective; a blob whose ratio is below 
 the largest one's is reported instead of used (unoccluded frames over the workspace: ratio ≥ 0.71, 1st
 percentile 0.86; beacons of different shapes: set it to 0).
 
-Speed (bench/vision.py): classification and components run on a 2× downsampled frame (``cv2.resize``
-INTER_AREA, a 2×2 mean), then each chosen beacon's centroid is refined at full resolution inside its
-bounding box, so the cost of the full-resolution steps is only paid on the three beacons.
+Speed (bench/vision.py): classification and components run on a 2× downsampled frame (the 2×2 block means,
+:func:`downsample`), classified by the colour table compiled for BGR pixels (``ColorTable.bgr``: no YUV image),
+then each chosen beacon's centroid is refined at full resolution inside its bounding box (the three in one
+mosaic), so the cost of the full-resolution steps is only paid on the three beacons.
+
+Regions of interest (:meth:`BeaconPipeline.search` with ``rois``; the state that chooses them is the caller's,
+:mod:`vision.tracking`): the colour table and the components run only inside the given rectangles, and the
+result is used only when it is provably the whole frame's blob list — then the one decision below gives the
+whole frame's result bit for bit; otherwise the frame is searched whole. ``__call__`` never uses regions.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -29,12 +36,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vision.bearings import bearings_from_normalised, coarse_bearings, line_offset, undistort_to_normalised
-from vision.blobs import Blob, extract_blobs
+from vision.blobs import Blob, blob_order, blobs_of_components, extract_blobs, label_components
 from vision.calibration_io import CameraCalibration
 from vision.color_lut import BEACON_CLASSES, ColorTable
 from vision.errors import ColorTableError, FrameError
 
 FloatArray = NDArray[np.float64]
+Roi = tuple[int, int, int, int]
+"""(x0, y0, x1, y1), x1 and y1 exclusive, in the pixels of the classified (downsampled) image."""
+
+# why regions of interest were not enough (FrameSearch.fallback)
+FALLBACK_OUTSIDE = "beacon-coloured pixels outside the regions"  # ≥ a blob's area of them may exist there
+FALLBACK_BORDER = "classified pixels on a region's border"  # a blob may cross it
+FALLBACK_TIE = "two blobs of the same area and box origin"  # their order would depend on the search
+FALLBACK_EMPTY = "no region inside the image"
 
 
 class Status(enum.Enum):
@@ -133,6 +148,57 @@ class BearingResult:
         }
 
 
+@dataclass(frozen=True, eq=False)
+class FrameSearch:
+    """One frame's result and how it was found — what a tracker needs, kept out of the result itself.
+
+    ``chosen``: boxes (:data:`Roi`) of the blobs chosen for b1, b2, b3 once all three were chosen (also for
+    the statuses after that choice), else (). ``from_rois``: the blobs were found inside the regions of
+    interest given (the result is then the whole frame's); ``fallback``: why regions given were not enough.
+    """
+
+    result: BearingResult
+    chosen: tuple[Roi, ...]
+    from_rois: bool
+    fallback: str
+
+
+def downsample(frame: np.ndarray, s: int) -> np.ndarray:
+    """The s×s block means of ``frame`` (rounded half up), i.e. ``cv2.resize`` INTER_AREA by 1/s.
+
+    For s = 2, ``cv2.INTER_LINEAR`` samples exactly between the four pixels of each block with weights ½ in
+    fixed point, which gives ⌊(a + b + c + d + 2) / 4⌋ — the same image, 40 % faster
+    (``tests/unit/test_vision_tracking.py`` checks the equality on every possible sum).
+    """
+    h, w = frame.shape[:2]
+    flag = cv2.INTER_LINEAR if s == 2 and h % 2 == 0 and w % 2 == 0 else cv2.INTER_AREA
+    return cv2.resize(frame, (w // s, h // s), interpolation=flag)
+
+
+def merge_rois(rois: Sequence[Roi], width: int, height: int) -> list[Roi]:
+    """``rois`` clipped to the image, empty ones dropped, overlapping ones replaced by their bounding box
+    until none overlap (so each pixel is searched once)."""
+    rects = []
+    for x0, y0, x1, y1 in rois:
+        r = (max(0, int(x0)), max(0, int(y0)), min(width, int(x1)), min(height, int(y1)))
+        if r[0] < r[2] and r[1] < r[3]:
+            rects.append(r)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(rects)):
+            for j in range(i + 1, len(rects)):
+                a, b = rects[i], rects[j]
+                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                    rects[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                    del rects[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return rects
+
+
 class BeaconPipeline:
     """Frames → bearings for one calibrated camera and colour table (classes b1, b2, b3)."""
 
@@ -163,29 +229,127 @@ class BeaconPipeline:
 
     def __call__(self, frame: np.ndarray, name: str = "frame") -> BearingResult:
         """Process one frame. Raises FrameError for a wrong-format frame; every other outcome is a status."""
-        result = self._process(frame, name)
+        return self.search(frame, name).result
+
+    def search(self, frame: np.ndarray, name: str = "frame", rois: Sequence[Roi] | None = None) -> FrameSearch:
+        """Process one frame, searching for blobs only inside ``rois`` when that provably changes nothing.
+
+        ``rois``: (x0, y0, x1, y1) rectangles in the pixels of the classified image (full resolution divided
+        by ``downsample``, so their full-resolution origins are on the same 2×2 grid as the whole frame's).
+        The colour table is then applied only inside them; the result is the whole frame's, bit for bit,
+        because the blob list handed to the one decision below is the whole frame's, which holds when
+
+        - no pixel outside the regions can have a beacon class, except fewer than a blob's minimum area
+          (``BgrClassifier.facets``, then if needed ``.sides``: bounds from above, so there is no blob
+          outside them),
+        - no classified pixel lies on a region's border (except on the image's), so no blob crosses it,
+        - no two blobs have the same area and box origin (``vision.blobs.blob_order`` would not decide).
+
+        Otherwise the frame is searched whole (``FrameSearch.fallback`` says why). Darkness is checked on the
+        whole frame either way. Without ``rois`` this is the whole-frame search of ``__call__``.
+        """
+        self.check_frame(frame, name)
+        cfg = self.config
+        s = cfg.downsample
+        small = frame if s == 1 else downsample(frame, s)
+        colors = self.colors.bgr()
+        if colors.mean_luma_bounds(small)[0] < cfg.dark_luma:  # not proved bright: the exact mean of Y
+            mean_y = cv2.mean(cv2.cvtColor(small, cv2.COLOR_BGR2YUV))[0]
+            if mean_y < cfg.dark_luma:
+                dark = BearingResult(Status.TOO_DARK, None, np.full((3, 2), np.nan), np.zeros(3),
+                                     detail=f"mean luminance {mean_y:.1f} < {cfg.dark_luma}")
+                return FrameSearch(self._finish(dark), (), False, "")
+        min_area = max(1, int(cfg.min_area_px / (s * s)))
+        blobs: list[Blob] | None = None
+        fallback = ""
+        if rois:
+            blobs, fallback = self._roi_blobs(small, rois, min_area)
+        from_rois = blobs is not None
+        if blobs is None:
+            blobs = extract_blobs(colors.classify(small), 3, min_area)
+        result, chosen = self._decide(frame, blobs)
+        boxes = tuple((b.bbox[0], b.bbox[1], b.bbox[0] + b.bbox[2], b.bbox[1] + b.bbox[3]) for b in chosen)
+        return FrameSearch(self._finish(result), boxes, from_rois, fallback)
+
+    def _finish(self, result: BearingResult) -> BearingResult:
+        """``seen_zeta``: the bearings when OK (set by the decision), else the coarse bearings of the centroids
+        found."""
         if result.zeta is not None:
-            return replace(result, seen_zeta=np.asarray(result.zeta, dtype=float).copy())
+            return result
         if not np.isfinite(result.centroids_px).any():
             return result
         return replace(result, seen_zeta=coarse_bearings(result.centroids_px, self._k, self._d))
 
-    def _process(self, frame: np.ndarray, name: str) -> BearingResult:
-        self.check_frame(frame, name)
+    def _roi_blobs(self, small: np.ndarray, rois: Sequence[Roi], min_area: int) -> tuple[list[Blob] | None, str]:
+        """The whole frame's blob list found inside ``rois`` only, or None and why it cannot be proved.
+
+        ``small``: the BGR image that is classified (the downsampled frame).
+        """
+        h, w = small.shape[:2]
+        rects = merge_rois(rois, w, h)
+        if not rects:
+            return None, FALLBACK_EMPTY
+        colors = self.colors.bgr()
+        # pixels that may be classified outside the regions' interiors (their borders count as outside,
+        # except where they are the image's)
+        possible = cv2.transform(small, colors.facets)
+        for x0, y0, x1, y1 in rects:
+            possible[y0 + (y0 > 0):y1 - (y1 < h), x0 + (x0 > 0):x1 - (x1 < w)] = 0
+        n_out = cv2.countNonZero(possible.reshape(h, -1))
+        if n_out >= min_area:  # a second look, through the wedges (other hues of the classes' saturation out)
+            left, right = (cv2.transform(small, side) for side in colors.sides)
+            possible = cv2.min(possible, cv2.min(left, right))  # the regions' interiors stay 0
+            n_out = cv2.countNonZero(possible.reshape(h, -1))
+            if n_out >= min_area:
+                return None, FALLBACK_OUTSIDE
+        # the regions stacked in one image, an unclassified row between them and on the right: one
+        # classification and one labelling for all (components cannot cross unclassified pixels)
+        tops: list[int] = []
+        rows = 0
+        for _, y0, _, y1 in rects:
+            tops.append(rows)
+            rows += y1 - y0 + 1
+        mosaic = np.zeros((rows - 1, max(x1 - x0 for x0, _, x1, _ in rects), 3), np.uint8)
+        for (x0, y0, x1, y1), top in zip(rects, tops, strict=True):
+            mosaic[top:top + y1 - y0, :x1 - x0] = small[y0:y1, x0:x1]
+        lab = colors.classify(mosaic)
+        if colors.table[0]:  # a table that classifies black: clear the gaps
+            for (x0, y0, x1, y1), top in zip(rects, tops, strict=True):
+                lab[top + y1 - y0:top + y1 - y0 + 1] = 0
+                lab[top:top + y1 - y0, x1 - x0:] = 0
+        if n_out:  # some of them may be on a region's border: is any classified pixel there?
+            for (x0, y0, x1, y1), top in zip(rects, tops, strict=True):
+                r = lab[top:top + y1 - y0, :x1 - x0]
+                if ((y0 > 0 and r[0].any()) or (y1 < h and r[-1].any()) or (x0 > 0 and r[:, 0].any())
+                        or (x1 < w and r[:, -1].any())):
+                    return None, FALLBACK_BORDER  # a blob there may go on outside its region
+        comp, stats, cents = label_components(lab)
+        ids: list[int] = []
+        origins: list[tuple[int, int]] = []
+        for k, (_, top_k, _, _, area) in enumerate(stats[1:, :5].tolist(), start=1):
+            if area < min_area:
+                continue
+            i = len(tops) - 1
+            while tops[i] > top_k:
+                i -= 1
+            ids.append(k)
+            origins.append((rects[i][0], rects[i][1] - tops[i]))
+        blobs = blobs_of_components(comp, stats, cents, lab, ids, origins, 3)
+        blobs.sort(key=blob_order)
+        if len({blob_order(b) for b in blobs}) < len(blobs):
+            return None, FALLBACK_TIE
+        return blobs, ""
+
+    def _decide(self, frame: np.ndarray, blobs: list[Blob]) -> tuple[BearingResult, list[Blob]]:
+        """The decision on the frame's blob list (largest first): choose b1, b2, b3, check, refine, bearings.
+
+        The one implementation for both searches. Also returns the chosen blobs once all three are chosen.
+        """
         cfg = self.config
         s = cfg.downsample
         h, w = frame.shape[:2]
-        small = frame if s == 1 else cv2.resize(frame, (w // s, h // s), interpolation=cv2.INTER_AREA)
-        yuv = cv2.cvtColor(small, cv2.COLOR_BGR2YUV)
         nan3 = np.full((3, 2), np.nan)
-        mean_y = cv2.mean(yuv)[0]
-        if mean_y < cfg.dark_luma:
-            return BearingResult(Status.TOO_DARK, None, nan3, np.zeros(3),
-                                 detail=f"mean luminance {mean_y:.1f} < {cfg.dark_luma}")
-        labels = self.colors.classify_yuv(yuv)
         area_scale = s * s
-        min_area = max(1, int(cfg.min_area_px / area_scale))
-        blobs = extract_blobs(labels, 3, min_area)
         blobs_t = tuple(blobs)
         merge_px = max(1.0, 0.5 * cfg.min_area_px / area_scale)
 
@@ -194,8 +358,9 @@ class BeaconPipeline:
         areas = np.zeros(3)
         missing: list[int] = []
         ambiguous: tuple[int, str] | None = None  # the first ambiguous class and why
+        sig = {id(b): b.significant_classes(merge_px, cfg.merge_fraction) for b in blobs}
         for c in (1, 2, 3):
-            cands = [b for b in blobs if c in b.significant_classes(merge_px, cfg.merge_fraction) or b.cls == c]
+            cands = [b for b in blobs if c in sig[id(b)] or b.cls == c]
             if not cands:  # go on: the beacons that are found tell the search where the landmark is
                 missing.append(c)
                 continue
@@ -212,17 +377,17 @@ class BeaconPipeline:
         if missing:
             names = ", ".join(f"b{c}" for c in missing)
             return BearingResult(Status.MISSING_BEACON, None, cents, areas, blobs=blobs_t,
-                                 detail=f"no blob of class {names} with ≥ {cfg.min_area_px:g} px")
+                                 detail=f"no blob of class {names} with ≥ {cfg.min_area_px:g} px"), []
         if ambiguous is not None:  # that beacon's position is unknown; the others' are good
             cents[ambiguous[0] - 1] = np.nan
             areas[ambiguous[0] - 1] = 0.0
-            return BearingResult(Status.AMBIGUOUS, None, cents, areas, blobs=blobs_t, detail=ambiguous[1])
+            return BearingResult(Status.AMBIGUOUS, None, cents, areas, blobs=blobs_t, detail=ambiguous[1]), []
         for c, b in zip((1, 2, 3), chosen, strict=True):
-            others = [k for k in b.significant_classes(merge_px, cfg.merge_fraction) if k != c]
+            others = [k for k in sig[id(b)] if k != c]
             if others or len({id(x) for x in chosen}) < 3:
                 names = ", ".join(f"b{k}" for k in sorted({c, *others}))
                 return BearingResult(Status.MERGED, None, cents, areas, blobs=blobs_t,
-                                     detail=f"one blob holds the classes {names}")
+                                     detail=f"one blob holds the classes {names}"), chosen
         for i in range(3):
             for j in range(i + 1, 3):
                 (xi, _, wi, _), (xj, _, wj, _) = chosen[i].bbox, chosen[j].bbox
@@ -230,17 +395,16 @@ class BeaconPipeline:
                 if gap < cfg.min_gap_px:
                     return BearingResult(Status.MERGED, None, cents, areas, blobs=blobs_t,
                                          detail=f"b{i + 1} and b{j + 1} are {max(gap, 0)} px apart "
-                                                f"(< {cfg.min_gap_px:g})")
+                                                f"(< {cfg.min_gap_px:g})"), chosen
         m = cfg.edge_margin_px
         for c, b in zip((1, 2, 3), chosen, strict=True):
             x, y, bw, bh = b.bbox
             if x * s <= m or y * s <= m or (x + bw) * s >= w - m or (y + bh) * s >= h - m:
                 return BearingResult(Status.AT_IMAGE_EDGE, None, cents, areas, blobs=blobs_t,
-                                     detail=f"b{c} touches the image border")
+                                     detail=f"b{c} touches the image border"), chosen
         heights = np.array([b.bbox[3] * s for b in chosen], dtype=float)
         if cfg.refine:
-            for i, (c, b) in enumerate(zip((1, 2, 3), chosen, strict=True)):
-                ref = self._refine(frame, b, c, s)
+            for i, ref in enumerate(self._refine(frame, chosen, s)):
                 if ref is not None:
                     cents[i], areas[i], heights[i] = ref
         aspect = areas / np.maximum(heights, 1.0) ** 2
@@ -248,50 +412,87 @@ class BeaconPipeline:
         if aspect[worst] < cfg.min_relative_aspect * aspect.max():
             return BearingResult(Status.PARTIALLY_OCCLUDED, None, cents, areas, blobs=blobs_t,
                                  detail=f"b{worst + 1} is {aspect[worst] / aspect.max():.2f} as wide for its "
-                                        f"height as the widest beacon (< {cfg.min_relative_aspect:g})")
+                                        f"height as the widest beacon (< {cfg.min_relative_aspect:g})"), chosen
         xn = undistort_to_normalised(cents, self._k, self._d)
         zeta, slope, _ = bearings_from_normalised(xn, formula=cfg.roll_formula,
                                                   pitch_compensation=cfg.pitch_compensation)
         if not math.isfinite(slope) or abs(math.atan(slope)) > cfg.max_roll_rad:
             return BearingResult(Status.TILTED, None, cents, areas, slope, blobs=blobs_t,
-                                 detail=f"beacon line slope {slope:.3f} beyond ±{cfg.max_roll_rad} rad")
+                                 detail=f"beacon line slope {slope:.3f} beyond ±{cfg.max_roll_rad} rad"), chosen
         off = line_offset(xn[:, 0], xn[:, 1], slope)
         off_px = np.abs(off - off.mean()) * self.calibration.fy  # residuals about the fitted line
         min_h = min(b.bbox[3] for b in chosen) * s
         if off_px.max() > cfg.collinear_tol * min_h:
             return BearingResult(Status.NOT_COLLINEAR, None, cents, areas, slope, blobs=blobs_t,
                                  detail=f"a centroid is {off_px.max():.1f} px off the beacon line "
-                                        f"(> {cfg.collinear_tol:g} × {min_h} px)")
+                                        f"(> {cfg.collinear_tol:g} × {min_h} px)"), chosen
         if not (zeta[0] > zeta[1] > zeta[2]):
             return BearingResult(Status.OUT_OF_ORDER, None, cents, areas, slope, blobs=blobs_t,
-                                 detail="beacons are not in the order 1, 2, 3 from left to right")
-        return BearingResult(Status.OK, zeta, cents, areas, slope, blobs=blobs_t)
+                                 detail="beacons are not in the order 1, 2, 3 from left to right"), chosen
+        return BearingResult(Status.OK, zeta, cents, areas, slope, blobs=blobs_t, seen_zeta=zeta.copy()), chosen
 
-    def _refine(self, frame: np.ndarray, blob: Blob, cls: int, s: int
-                ) -> tuple[tuple[float, float], float, float] | None:
-        """Centroid, area and height (px) of the blob's class-``cls`` pixels at full resolution."""
-        x, y, bw, bh = blob.bbox
+    def _refine(self, frame: np.ndarray, chosen: list[Blob], s: int
+                ) -> list[tuple[tuple[float, float], float, float] | None]:
+        """Centroid, area and height (px) of each chosen blob's pixels of its beacon's class (b1, b2, b3 in
+        order) at full resolution, near the blob: its pixels upsampled and grown by one pixel on every side.
+
+        All blobs in one pass: their neighbourhoods are stacked in one mask (one upsampling, one dilation; a
+        blob's is separated from the next by empty rows, so the dilation does not mix them) and their frame
+        pixels in one image (one colour conversion and classification); then each blob's moments are taken
+        on its own block, in coordinates relative to its box in the frame (clipped to the frame).
+        """
         fh, fw = frame.shape[:2]
+        blocks: list[tuple[int, int, int, int, int, int]] = []  # mosaic row, col; frame y, x; height, width
         if s == 1:
-            x0, y0 = x, y
-            near = blob.mask
+            rows = 0
+            for b in chosen:
+                x, y, bw, bh = b.bbox
+                blocks.append((rows, 0, y, x, bh, bw))
+                rows += bh + 1
+            near = np.zeros((rows, max(b.bbox[2] for b in chosen)), np.uint8)
+            for b, (r, _, _, _, bh, bw) in zip(chosen, blocks, strict=True):
+                near[r:r + bh, :bw] = b.mask
         else:
-            # the blob's pixels upsampled to full resolution and grown by one pixel on every side
-            grown = cv2.resize(blob.mask, (bw * s, bh * s), interpolation=cv2.INTER_NEAREST)
-            grown = cv2.dilate(cv2.copyMakeBorder(grown, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0), _K3)
-            up = np.asarray(grown, dtype=np.uint8)
-            gx0, gy0 = x * s - 1, y * s - 1  # full-resolution position of up[0, 0]
+            # masks at rows a, a + bh + 1, … and column 1 of a half-resolution image: upsampled, each blob's
+            # grown block is rows [s·a − 1, s·a + s·bh + 1) × columns [1, s·bw + 1], blocks touching only
+            rows = 1
+            for b in chosen:
+                x, y, bw, bh = b.bbox
+                blocks.append((s * rows - 1, 1, y * s - 1, x * s - 1, bh * s + 2, bw * s + 2))
+                rows += bh + 1
+            small = np.zeros((rows, max(b.bbox[2] for b in chosen) + 2), np.uint8)
+            r = 1
+            for b in chosen:
+                small[r:r + b.bbox[3], 1:1 + b.bbox[2]] = b.mask
+                r += b.bbox[3] + 1
+            up = cv2.resize(small, (small.shape[1] * s, small.shape[0] * s), interpolation=cv2.INTER_NEAREST)
+            near = np.asarray(cv2.dilate(up, _K3), dtype=np.uint8)
+        crops = np.zeros((*near.shape, 3), np.uint8)
+        classes = np.zeros(near.shape[0], np.uint8)
+        views: list[tuple[int, int, int, int, int, int]] = []
+        for c, (r, col, gy0, gx0, bh, bw) in zip((1, 2, 3), blocks, strict=True):
             x0, y0 = max(0, gx0), max(0, gy0)
-            x1, y1 = min(fw, gx0 + up.shape[1]), min(fh, gy0 + up.shape[0])
-            near = up[y0 - gy0:y1 - gy0, x0 - gx0:x1 - gx0]
-        hh, ww = near.shape
-        lab = self.colors.classify(frame[y0:y0 + hh, x0:x0 + ww])
-        mask = cv2.bitwise_and(near, cv2.compare(lab, cls, cv2.CMP_EQ))  # type: ignore[call-overload]  # cv2 stub: a scalar src2 is valid
-        mom = cv2.moments(mask, binaryImage=True)
-        if mom["m00"] <= 0:
-            return None
-        height = cv2.boundingRect(mask)[3]
-        return (mom["m10"] / mom["m00"] + x0, mom["m01"] / mom["m00"] + y0), float(mom["m00"]), float(height)
+            x1, y1 = min(fw, gx0 + bw), min(fh, gy0 + bh)
+            r0, c0 = r + y0 - gy0, col + x0 - gx0
+            crops[r0:r0 + y1 - y0, c0:c0 + x1 - x0] = frame[y0:y1, x0:x1]
+            if (x0, y0, x1, y1) != (gx0, gy0, gx0 + bw, gy0 + bh):  # the block leaves the frame: clip it
+                inside = near[r0:r0 + y1 - y0, c0:c0 + x1 - x0].copy()
+                near[r:r + bh, col:col + bw] = 0
+                near[r0:r0 + y1 - y0, c0:c0 + x1 - x0] = inside
+            classes[r:r + bh] = c
+            views.append((r0, c0, y1 - y0, x1 - x0, x0, y0))
+        mask = np.bitwise_and(near, self.colors.classify(crops) == classes[:, None])  # 1: near and of its class
+        out: list[tuple[tuple[float, float], float, float] | None] = []
+        for r0, c0, hh, ww, x0, y0 in views:
+            block = mask[r0:r0 + hh, c0:c0 + ww]
+            mom = cv2.moments(block, binaryImage=True)
+            if mom["m00"] <= 0:
+                out.append(None)
+                continue
+            height = cv2.boundingRect(block)[3]
+            out.append(((mom["m10"] / mom["m00"] + x0, mom["m01"] / mom["m00"] + y0), float(mom["m00"]),
+                        float(height)))
+        return out
 
 
 _K3 = np.ones((3, 3), np.uint8)

@@ -5,6 +5,12 @@ table: ``[vision] color_table_path``, else one learnt at start from the simulate
 (logged as such: right for ``capture.source = "sim"``, a guess for a real camera — run ``rhex-servo
 calibrate colors`` there).
 
+Tracking (``[vision] track_rois``, default on): each frame is searched in the beacons' regions of interest
+from the last one (``vision.tracking.BeaconTracker``), the whole frame at least every ``full_search_every``
+frames and whenever the regions cannot prove the result; the bearings are those of the untracked pipeline,
+bit for bit, so replay (untracked, on the 1 frame in 30 that is recorded) agrees. Counters ``search.rois`` and
+``search.whole_frame`` say how frames were searched.
+
 One Bearings per frame, with the pipeline's status and the source frame's seq and capture stamp. A frame is
 processed only while fresh: published at most ``[vision] max_frame_age_s`` ago (checked when taken from the
 buffer) and captured at most that long ago (``frames_too_old`` counts the others). When no fresh frame
@@ -27,6 +33,7 @@ from runtime.node import EXIT_OK, Node
 from runtime.processes import wiring
 from vision.errors import FrameError
 from vision.report import BAD_FRAME, STALE_FRAME, bearings_fields
+from vision.tracking import BeaconTracker
 
 NAME = "vision"
 
@@ -45,6 +52,9 @@ def main(node: Node) -> int:
             source=table_origin,
             hint="no [vision] color_table_path: fine for the sim; for a real camera run `rhex-servo calibrate colors`",
         )
+    pipeline.colors.bgr()  # compile the colour table for BGR pixels now (~0.3 s), not on the first frame
+    tracker = BeaconTracker(pipeline, cfg.vision.full_search_every) if cfg.vision.track_rois else None
+    node.log.info("search", track_rois=cfg.vision.track_rois, full_search_every=cfg.vision.full_search_every)
     max_age_s = cfg.vision.max_frame_age_s
     max_age_ns = int(max_age_s * 1e9)
     frames = node.subscribe(keys.CAMERA_FRAME, max_age_s=max_age_s)
@@ -72,7 +82,12 @@ def main(node: Node) -> int:
         last = frame
         image = np.frombuffer(frame.data, dtype=np.uint8).reshape(frame.height, frame.width, 3)
         try:
-            result = pipeline(image, name=f"{frame.source} frame {frame.seq}")
+            if tracker is None:
+                result = pipeline(image, name=f"{frame.source} frame {frame.seq}")
+            else:
+                result = tracker(image, name=f"{frame.source} frame {frame.seq}")
+                roi = tracker.last is not None and tracker.last.from_rois
+                node.counters["search.rois" if roi else "search.whole_frame"] += 1
         except FrameError as e:
             node.counters["bad_frames"] += 1
             node.log.every(1.0, "bad-frame", logging.WARNING, "frame rejected", error=str(e))

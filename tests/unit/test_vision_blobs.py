@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vision.blobs import extract_blobs
+from vision.blobs import DIRECT_MAX_PX, blob_order, extract_blobs
 
 
 def random_labels(rng: np.random.Generator, h: int = 120, w: int = 160) -> np.ndarray:
@@ -62,3 +62,29 @@ def test_empty_and_small() -> None:
     lab[3, 3] = 2
     assert extract_blobs(lab, 3, 2) == []
     assert len(extract_blobs(lab, 3, 1)) == 1
+
+
+def _exact(b_mask: np.ndarray, bbox: tuple[int, int, int, int]) -> tuple[float, float]:
+    """Mean pixel coordinate from integer sums relative to the box, then the box's origin added."""
+    ys, xs = np.nonzero(b_mask)
+    n = len(xs)
+    return int(xs.sum()) / n + bbox[0], int(ys.sum()) / n + bbox[1]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_centroids_are_exact_and_do_not_depend_on_where_the_search_started(seed: int) -> None:
+    """A blob found in a window around it (``origin``: the direct path) is the blob found in the whole image
+    (the column-run path), bit for bit: a whole component inside a window is still one component there."""
+    rng = np.random.default_rng(100 + seed)
+    lab = random_labels(rng, 200, 260)  # 52 000 px: the column-run path
+    assert lab.size > DIRECT_MAX_PX
+    whole = extract_blobs(lab, 3, 6)
+    assert whole and [blob_order(b) for b in whole] == sorted(blob_order(b) for b in whole)
+    for b in whole:
+        assert b.centroid == _exact(b.mask, b.bbox)
+        x, y, w, h = b.bbox
+        x0, y0 = max(0, x - int(rng.integers(1, 9))), max(0, y - int(rng.integers(1, 9)))
+        x1, y1 = min(lab.shape[1], x + w + int(rng.integers(1, 9))), min(lab.shape[0], y + h + 9)
+        (c,) = [c for c in extract_blobs(lab[y0:y1, x0:x1], 3, 6, origin=(x0, y0)) if c.bbox == b.bbox]
+        assert (c.cls, c.area, c.centroid, c.class_counts) == (b.cls, b.area, b.centroid, b.class_counts)
+        assert np.array_equal(c.mask, b.mask)
