@@ -40,7 +40,6 @@ from typing import Any
 
 import numpy as np
 
-from control.camera_map import camera_map
 from control.pose_estimate import estimate
 from drivers.can_bus import ReceivedFrame
 from drivers.gait_driver import GaitDriverCore
@@ -60,9 +59,11 @@ from runtime.messages import (
 from runtime.processes import wiring
 from runtime.processes.driver_node import command_input
 from runtime.processes.supervisor import core_for
+from sim_backend.centroid_error import CentroidErrorField, CentroidErrorModel
 from sim_backend.motor_stack import MotorStackCore, TruthSample
 from sim_backend.robot_model import RobotModel
 from sim_backend.truth import truth_fields
+from vision.bearings import bearings_from_normalised, coarse_bearings, undistort_to_normalised
 from vision.pipeline import BearingResult, Status
 from vision.report import bearings_fields
 from vision.tracking import BeaconTracker
@@ -101,15 +102,21 @@ class Latencies:
 class Disturbances:
     """Named disturbance models, each with a default and an off switch (0 or False).
 
-    ``bearing_noise_rad``: std of a zero-mean Gaussian error on every bearing (bearings level), 0.055° —
-    the vision pipeline's measured error on rendered frames is median 0.05°, p95 0.10°
-    (docs/vision.md); a Gaussian of this std has median 0.037°, p95 0.108°. ``frame_drop_prob``: each camera
-    frame lost with this probability. ``jitter``: the latency jitter of :class:`Latencies` on or off.
-    ``slip``, ``stride``: the robot model's slip / heading noise and its gait pitch and roll (``[sim_robot]``);
-    off makes the body noiseless / level. Discrete gait speeds are always on: they are the robot.
+    ``centroid_error_scale`` (bearings level; 0: off): the vision pipeline's centroid error in image column,
+    measured on rendered frames (``sim_backend.centroid_error``, docs/results/bearing-noise), times this: a
+    mean offset, an error that depends on where each beacon falls on the pixel grid (std 0.25 px upright,
+    0.14 px leaning; about 0.03° of bearing) and a little white noise per frame; the bearings are then
+    computed from the centroids by the pipeline's own functions (undistortion, roll correction), so the gait's
+    pitch and roll act on them as on real frames. ``bearing_noise_rad``: an optional extra zero-mean Gaussian
+    error on every bearing (off by default; the first version's model, 0.055° on every frame, averaged away at
+    the goal and so overstated the final error). ``frame_drop_prob``: each camera frame lost with this
+    probability. ``jitter``: the latency jitter of :class:`Latencies` on or off. ``slip``, ``stride``: the robot
+    model's slip / heading noise and its gait pitch and roll (``[sim_robot]``); off makes the body noiseless /
+    level. Discrete gait speeds are always on: they are the robot.
     """
 
-    bearing_noise_rad: float = math.radians(0.055)
+    centroid_error_scale: float = 1.0
+    bearing_noise_rad: float = 0.0
     frame_drop_prob: float = 0.01
     jitter: bool = True
     slip: bool = True
@@ -117,11 +124,17 @@ class Disturbances:
 
     @classmethod
     def none(cls) -> Disturbances:
-        return cls(bearing_noise_rad=0.0, frame_drop_prob=0.0, jitter=False, slip=False, stride=False)
+        return cls(centroid_error_scale=0.0, bearing_noise_rad=0.0, frame_drop_prob=0.0, jitter=False, slip=False,
+                   stride=False)  # fmt: skip
+
+    @property
+    def centroid_model(self) -> CentroidErrorModel:
+        return CentroidErrorModel(scale=self.centroid_error_scale)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.bearing_noise_rad) and self.bearing_noise_rad >= 0):
             raise ValueError(f"bearing_noise_rad must be ≥ 0, got {self.bearing_noise_rad}")
+        _ = self.centroid_model  # validates the centroid figures
         if not 0 <= self.frame_drop_prob < 1:
             raise ValueError(f"frame_drop_prob must lie in [0, 1), got {self.frame_drop_prob}")
 
@@ -146,34 +159,49 @@ class BearingsCamera:
     Per beacon the projection of its centre (the camera model, with the pose's pitch and roll) and its
     radius in pixels. A beacon whose centre leaves the image is not found (MISSING_BEACON, with the others'
     bearings in ``seen_zeta``); one whose blob touches the border: AT_IMAGE_EDGE; blobs closer than
-    ``min_gap_px``: MERGED; beacons out of order: OUT_OF_ORDER; else OK with the true bearings (eq. 2) plus
-    Gaussian noise. Shares the pipeline's thresholds (``[vision]``).
+    ``min_gap_px``: MERGED; beacons out of order: OUT_OF_ORDER; else OK. The centroids carry the run's
+    centroid error (``field``, :mod:`sim_backend.centroid_error`) and are turned into bearings by the
+    pipeline's own functions with the pipeline's calibration (``vision.bearings``: undistortion, the roll
+    correction of eq. 57, eq. 58), so pitch and roll act on them as on rendered frames. Shares the pipeline's
+    thresholds (``[vision]``).
     """
 
-    def __init__(self, cfg: RobotConfig) -> None:
+    def __init__(self, cfg: RobotConfig, field: CentroidErrorField | None = None) -> None:
         self.camera = wiring.camera_model(cfg)
         self.beacons_w = wiring.beacon_points(cfg)
-        self.landmark = wiring.landmark(cfg)
         self.radius_m = cfg.landmark.beacon_radius_m
+        up = np.array([0.0, 0.0, cfg.landmark.beacon_height_m])  # the rendered cylinder is twice this tall
+        self._points_w = np.vstack([self.beacons_w, self.beacons_w + up, self.beacons_w - up])
         pc = wiring.pipeline_config(cfg)
         self.edge_margin_px = pc.edge_margin_px
         self.min_gap_px = pc.min_gap_px
+        self.roll_formula = pc.roll_formula
+        self.pitch_compensation = pc.pitch_compensation
+        cal = wiring.camera_calibration(cfg)[0]
+        self._k, self._d = cal.camera_matrix, cal.dist_coeffs
+        self.field = field
 
     def observe(
         self, pose: tuple[float, float, float], pitch_rad: float, roll_rad: float, noise_rad: float,
         rng: np.random.Generator,
     ) -> BearingResult:
-        px, depth = self.camera.project_world(self.beacons_w, pose, roll_rad, pitch_rad)
+        """What the pipeline would report at ``pose``; ``noise_rad``: an extra Gaussian error on each bearing."""
+        pts, depth9 = self.camera.project_world(self._points_w, pose, roll_rad, pitch_rad)
+        px, depth = pts[:3], depth9[:3]
+        tilt = np.abs(pts[3:6, 0] - pts[6:9, 0])  # the beacon's axis, top against bottom of its blob (px)
         w, h = self.camera.size
         with np.errstate(divide="ignore", invalid="ignore"):
             r_px = np.where(depth > 0, self.camera.fx_px * self.radius_m / np.maximum(depth, 1e-9), np.nan)
-        zeta = camera_map(np.asarray(pose, dtype=float), self.landmark)
-        if noise_rad > 0:
-            zeta = zeta + rng.normal(0.0, noise_rad, 3)
         inside = np.isfinite(px).all(axis=1) & (depth > 0) & (px[:, 0] >= 0) & (px[:, 0] <= w - 1)
         inside &= (px[:, 1] >= 0) & (px[:, 1] <= h - 1)
         cents = np.where(inside[:, None], px, np.nan)
-        seen = np.where(inside, zeta, np.nan)
+        if self.field is not None and inside.any():
+            ok = inside & np.isfinite(tilt)
+            du = self.field.column_error(np.where(ok, px[:, 0], 0.0), np.where(ok, r_px, 0.0),
+                                         np.where(ok, tilt, 0.0), rng)  # fmt: skip
+            cents[:, 0] += np.where(inside, du, 0.0)
+        extra = rng.normal(0.0, noise_rad, 3) if noise_rad > 0 else np.zeros(3)
+        seen = coarse_bearings(cents, self._k, self._d) + extra
         areas = np.zeros(3)
         if not inside.all():
             return BearingResult(Status.MISSING_BEACON, None, cents, areas, seen_zeta=seen)
@@ -184,9 +212,13 @@ class BearingsCamera:
         for i, j in ((0, 1), (1, 2), (0, 2)):
             if abs(u[i] - u[j]) - (r_px[i] + r_px[j]) < self.min_gap_px:
                 return BearingResult(Status.MERGED, None, cents, areas, seen_zeta=seen)
+        xn = undistort_to_normalised(cents, self._k, self._d)
+        zeta, slope, _ = bearings_from_normalised(xn, formula=self.roll_formula,
+                                                  pitch_compensation=self.pitch_compensation)  # fmt: skip
+        zeta = zeta + extra
         if not zeta[0] > zeta[1] > zeta[2]:
-            return BearingResult(Status.OUT_OF_ORDER, None, cents, areas, seen_zeta=seen)
-        return BearingResult(Status.OK, zeta, cents, areas, seen_zeta=zeta.copy())
+            return BearingResult(Status.OUT_OF_ORDER, None, cents, areas, slope, seen_zeta=seen)
+        return BearingResult(Status.OK, zeta, cents, areas, slope, seen_zeta=zeta.copy())
 
 
 class _Wire:
@@ -259,7 +291,10 @@ class Twin:
         self.truth_camera = wiring.camera_model(cfg)
         self.beacons_w = wiring.beacon_points(cfg)
         # camera and vision
-        self.bearings_camera = BearingsCamera(cfg)
+        field = None
+        if level == "bearings" and not self.dist.centroid_model.off:  # drawn only here: pixel runs keep their streams
+            field = self.dist.centroid_model.draw(np.random.default_rng(int(self.rng.integers(2**31))))
+        self.bearings_camera = BearingsCamera(cfg, field)
         self.renderer = wiring.renderer_factory(cfg)() if level == "pixels" else None
         self.pipeline = wiring.beacon_pipeline(cfg)[0] if level == "pixels" else None
         self.vision: Callable[..., BearingResult] | None = self.pipeline  # tracked as the vision process does

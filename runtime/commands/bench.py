@@ -16,6 +16,7 @@ TOPICS = {
     "campaign": "bench.campaign_speed",
     "soak": "bench.soak",
     "compare": "bench.compare_campaigns",
+    "bearing-noise": "bench.bearing_noise",
 }
 
 

@@ -1,0 +1,93 @@
+"""The bearings level's centroid-error model (sim_backend.centroid_error) and its use by BearingsCamera."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from control.camera_map import camera_map
+from runtime.config import load_config
+from runtime.processes import wiring
+from runtime.twin import BearingsCamera, Disturbances
+from sim_backend.centroid_error import CELLS_U, CentroidErrorModel
+from vision.pipeline import Status
+
+CFG = load_config(None, ())
+
+
+def _fields(n: int, seed: int = 0, model: CentroidErrorModel | None = None) -> list:
+    rng = np.random.default_rng(seed)
+    m = model or CentroidErrorModel()
+    return [m.draw(rng) for _ in range(n)]
+
+
+def test_the_unit_field_has_unit_variance_everywhere_and_is_periodic_in_u_and_r() -> None:
+    fields = _fields(4000)
+    for u, r in ((10.0, 7.0), (10.125, 7.0), (10.3, 7.45), (200.5, 12.9)):  # on lattice nodes and between them
+        v = np.array([f.unit_field([u, u, u], [r, r, r]) for f in fields]).ravel()
+        assert abs(v.mean()) < 0.05 and abs(v.std() - 1.0) < 0.05, (u, r, v.mean(), v.std())
+    f = fields[0]
+    a = f.unit_field([3.3, 100.7, 400.1], [5.2, 8.9, 20.05])
+    assert np.allclose(a, f.unit_field([4.3, 101.7, 399.1], [6.2, 7.9, 21.05]))  # one pixel later: the same
+    assert not np.allclose(a, f.unit_field([3.3 + 0.5 / CELLS_U, 100.7, 400.1], [5.2, 8.9, 20.05]))
+
+
+def test_a_leaning_beacon_has_a_smaller_error_than_an_upright_one() -> None:
+    m = CentroidErrorModel()
+    b0, s0 = m.bias_and_sigma([0.0])
+    b1, s1 = m.bias_and_sigma([5.0])
+    assert b0[0] == pytest.approx(m.bias_px) and s0[0] == pytest.approx(m.sigma_px)
+    assert b1[0] == pytest.approx(m.tilted_bias_px, abs=1e-3) and s1[0] == pytest.approx(m.tilted_sigma_px, abs=1e-3)
+    rng = np.random.default_rng(1)
+    up = np.array([f.column_error([100.0, 200.0, 300.0], [8.0, 8.0, 8.0], [0.0] * 3, rng) for f in _fields(2000)])
+    lean = np.array([f.column_error([100.0, 200.0, 300.0], [8.0, 8.0, 8.0], [3.0] * 3, rng) for f in _fields(2000)])
+    assert up.std() == pytest.approx(math.hypot(m.sigma_px, m.noise_px), rel=0.08)
+    assert lean.std() < 0.75 * up.std()
+
+
+def test_scale_zero_is_off_and_bad_figures_are_refused() -> None:
+    off = CentroidErrorModel(scale=0.0)
+    assert off.off
+    f = off.draw(np.random.default_rng(0))
+    assert np.array_equal(f.column_error([1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [0.0] * 3, np.random.default_rng(0)),
+                          np.zeros(3))  # fmt: skip
+    assert Disturbances.none().centroid_model.off and not Disturbances().centroid_model.off
+    with pytest.raises(ValueError, match="sigma"):
+        CentroidErrorModel(sigma_px=-0.1)
+    with pytest.raises(ValueError, match="tilt_scale_px"):
+        CentroidErrorModel(tilt_scale_px=0.0)
+    with pytest.raises(ValueError, match="bias_px"):
+        CentroidErrorModel(bias_px=math.nan)
+    with pytest.raises(ValueError, match="scale"):
+        Disturbances(centroid_error_scale=-1.0)
+
+
+def test_bearings_camera_turns_erroneous_centroids_into_bearings_with_the_pipelines_functions() -> None:
+    landmark = wiring.landmark(CFG)
+    pose = (0.1, -1.7, 0.05)
+    truth = camera_map(np.asarray(pose), landmark)
+    exact = BearingsCamera(CFG).observe(pose, 0.0, 0.0, 0.0, np.random.default_rng(0))
+    assert exact.status is Status.OK and exact.zeta is not None
+    assert np.allclose(exact.zeta, truth, atol=1e-9)  # no error model: the true bearings (eq. 2)
+    # the gait's pitch and roll are undone by the roll correction, up to a small residual
+    rolled = BearingsCamera(CFG).observe(pose, 0.03, 0.02, 0.0, np.random.default_rng(0))
+    assert rolled.zeta is not None and 0 < np.abs(rolled.zeta - truth).max() < math.radians(0.02)
+    errs = []
+    for f in _fields(300, seed=3):
+        r = BearingsCamera(CFG, f).observe(pose, 0.0, 0.0, 0.0, np.random.default_rng(0))
+        assert r.status is Status.OK and r.zeta is not None
+        errs.append(r.zeta - truth)
+    e = np.degrees(np.array(errs))
+    # about 0.25 px over a focal length of 520 px: ~0.03° rms; a positive column error turns a bearing right
+    assert 0.015 < np.sqrt((e**2).mean()) < 0.05
+    assert e.mean() < 0
+
+
+def test_the_twin_draws_a_field_only_at_the_bearings_level() -> None:
+    from runtime.twin import Twin
+
+    assert Twin(CFG, (0.3, -2.2, 0.1), level="bearings", seed=1).bearings_camera.field is not None
+    off = Twin(CFG, (0.3, -2.2, 0.1), level="bearings", seed=1, disturbances=Disturbances(centroid_error_scale=0))
+    assert off.bearings_camera.field is None
