@@ -52,6 +52,7 @@ class GoalSettings:
     controller: ControllerName = "paper"
     plan_margin_rad: float = 0.02
     plan_resolution_m: float = 0.04
+    plan_zigzag_leg_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -169,7 +170,7 @@ def _path_field(settings: GoalSettings, zeta_goal: tuple[float, float, float]) -
         margin = (nav.zeta_max - z[:, 0] > m) & (z[:, 2] - nav.zeta_min > m) & (z[:, 0] - z[:, 2] - nav.zeta_d > m / 2)
         return np.asarray(nav.inside(q), dtype=bool) & margin
 
-    spec = LatticeSpec(resolution_m=settings.plan_resolution_m)
+    spec = LatticeSpec(resolution_m=settings.plan_resolution_m, zigzag_leg_m=settings.plan_zigzag_leg_m)
     return ShortestPathField(nav.goal, inside, navigation_bounds(nav), spec)
 
 

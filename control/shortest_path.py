@@ -44,6 +44,7 @@ from scipy.sparse.csgraph import dijkstra
 from control.camera_map import as_poses, bearing_parts, camera_map_parts, wrap_angle
 from control.errors import ControlError
 from control.navigation import ThreeBeaconNavigation
+from control.zigzag import zigzag_path
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -83,6 +84,7 @@ class LatticeSpec:
     polish: bool = True  # metric objective with margins: optimise the path's controls locally (SLSQP)
     polish_segments: int = 40  # number of constant-control segments of the polished path
     polish_iterations: int = 300  # SLSQP iteration limit
+    zigzag_leg_m: float = 0.0  # planar objective: also realise the relaxed geodesic (control.zigzag); 0: off
 
     def __post_init__(self) -> None:
         if not (self.resolution_m > 0 and math.isfinite(self.resolution_m)):
@@ -99,6 +101,8 @@ class LatticeSpec:
             raise ControlError(f"sample_step_rad must be > 0, got {self.sample_step_rad}")
         if self.connect_radius_cells < 1:
             raise ControlError(f"connect_radius_cells must be ≥ 1, got {self.connect_radius_cells}")
+        if not (math.isfinite(self.zigzag_leg_m) and self.zigzag_leg_m >= 0):
+            raise ControlError(f"zigzag_leg_m must be finite and ≥ 0, got {self.zigzag_leg_m}")
 
     @property
     def use_arcs(self) -> bool:
@@ -744,6 +748,13 @@ class ShortestPathField:
             polished = self._polish(poses)
             if polished is not None and polished[2] < metric:
                 poses, planar, metric, rotation = polished
+        if self.spec.objective == "planar" and self.spec.zigzag_leg_m > 0:
+            zz = self.zigzag(start, self.spec.zigzag_leg_m)
+            if zz is not None and zz[1] < planar:
+                poses, planar = zz
+                d = np.diff(poses, axis=0)
+                rotation = float(np.abs(d[:, 2]).sum())
+                metric = float(np.linalg.norm(d, axis=1).sum())
         dxy = self.goal[:2] - start[:2]
         dth = float(wrap_angle(self.goal[2] - start[2]))
         length = PathLength(
@@ -1131,11 +1142,16 @@ class ShortestPathField:
             ).tocsr()
         else:
             graph = coo_matrix((m, m)).tocsr()
+        self.rx_ij = (ui, uj)
         gid = int(ids[self.goal_ij])
+        self.rx_goal = gid
         if gid < 0:
             self.rx_dist = np.full(m, np.inf)
+            self.rx_pred = np.full(m, -9999, dtype=np.int64)
             return
-        self.rx_dist = np.asarray(dijkstra(graph, directed=False, indices=gid), dtype=float)
+        dist, pred = dijkstra(graph, directed=False, indices=gid, return_predecessors=True)
+        self.rx_dist = np.asarray(dist, dtype=float)
+        self.rx_pred = np.asarray(pred, dtype=np.int64)
 
     @staticmethod
     def _gauge(centre: FloatArray, half: FloatArray, u: FloatArray) -> FloatArray:
@@ -1164,6 +1180,10 @@ class ShortestPathField:
 
     def _relaxed_value(self, start: FloatArray) -> float:
         """The relaxed (infimum) planar length from ``start``: its window's gauge to a nearby position + distance."""
+        return self._relaxed_entry(start)[0]
+
+    def _relaxed_entry(self, start: FloatArray) -> tuple[float, int]:
+        """(:meth:`_relaxed_value`, the relaxed position id the start joins; -1 if none)."""
         h = self.spec.resolution_m
         r = self.spec.connect_radius_cells
         c0, w0 = self._window_at(start)
@@ -1177,14 +1197,85 @@ class ShortestPathField:
         keep = ids >= 0
         gi, gj, ids = gi[keep], gj[keep], ids[keep]
         if len(ids) == 0:
-            return math.inf
+            return math.inf, -1
         v = np.column_stack([self.x0 + gi * h - start[0], self.y0 + gj * h - start[1]])
         dist = np.hypot(v[:, 0], v[:, 1])
         u = v / np.maximum(dist, 1e-15)[:, None]
         g = (self._gauge(np.full(len(ids), c0), np.full(len(ids), w0), u)
              + self._gauge(self.rx_centre[gi, gj], self.rx_half[gi, gj], u)) / 2
         total = dist * g + self.rx_dist[ids]
-        return float(np.min(total))
+        best = int(np.argmin(total))
+        return float(total[best]), int(ids[best]) if math.isfinite(float(total[best])) else -1
+
+    def _relaxed_chain(self, start: FloatArray) -> FloatArray | None:
+        """Positions (M, 2) of the relaxed geodesic: the start's, the lattice positions of the 2-D Dijkstra's
+        chain from the start's entry to the goal, the goal's; None when the start joins no position."""
+        _, node = self._relaxed_entry(start)
+        if node < 0:
+            return None
+        h = self.spec.resolution_m
+        ui, uj = self.rx_ij
+        pts = [start[:2].copy()]
+        guard = 0
+        while node != self.rx_goal:
+            pts.append(np.array([self.x0 + ui[node] * h, self.y0 + uj[node] * h]))
+            node = int(self.rx_pred[node])
+            guard += 1
+            if node < 0 or guard > len(self.rx_pred):
+                return None
+        pts.append(self.goal[:2].copy())
+        chain = np.asarray(pts, dtype=np.float64)
+        keep = np.concatenate([[True], np.hypot(*np.diff(chain, axis=0).T) > 1e-12])
+        out: FloatArray = chain[keep]
+        return out
+
+    def _windows_near(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Windows (centre, half-width) of the headings in Q at positions (P, 2), searched outwards from the
+        nearest lattice position's window centre in steps of 0.02 rad and bisected; NaN where that heading is
+        not in Q (see :meth:`_window_at`, the same for one pose)."""
+        h = self.spec.resolution_m
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        n = len(p)
+        centre, half = np.full(n, np.nan), np.full(n, np.nan)
+        i = np.clip(np.rint((p[:, 0] - self.x0) / h).astype(np.int64), 0, self.nx - 1)
+        j = np.clip(np.rint((p[:, 1] - self.y0) / h).astype(np.int64), 0, self.ny - 1)
+        seed = self.rx_centre[i, j]
+        ok = np.isfinite(seed)
+        ok[ok] = self._inside(np.column_stack([p[ok], seed[ok]]))
+        idx = np.flatnonzero(ok)
+        if len(idx) == 0:
+            return centre, half
+        steps = np.arange(1, 158) * 0.02  # up to π each way
+        edges = []
+        for sgn in (-1.0, 1.0):
+            th = seed[idx, None] + sgn * steps[None, :]
+            poses = np.column_stack([np.repeat(p[idx], len(steps), axis=0), th.ravel()])
+            bad = ~self._inside(poses).reshape(len(idx), len(steps))
+            first = np.where(bad.any(axis=1), np.argmax(bad, axis=1), -1)
+            edges.append(first)
+        full = (edges[0] < 0) | (edges[1] < 0)
+        centre[idx[full]], half[idx[full]] = 0.0, np.pi / 2
+        part = ~full
+        if part.any():
+            lo, hi = (
+                self._edge_bisect(p[idx[part], 0], p[idx[part], 1],
+                                  seed[idx[part]] + sgn * np.where(k > 0, steps[np.maximum(k - 1, 0)], 0.0),
+                                  seed[idx[part]] + sgn * steps[k])
+                for sgn, k in ((-1.0, edges[0][part]), (1.0, edges[1][part]))
+            )
+            centre[idx[part]] = (lo + hi) / 2
+            half[idx[part]] = np.minimum((hi - lo) / 2, np.pi / 2)
+        return centre, half
+
+    def zigzag(self, start: ArrayLike, leg_m: float = 0.25) -> tuple[FloatArray, float] | None:
+        """The relaxed geodesic realised by zigzags (:mod:`control.zigzag`): poses (N, 3) and planar length, or
+        None when it is not visible everywhere (or the start joins no relaxed position)."""
+        s: FloatArray = np.asarray(start, dtype=np.float64).reshape(3)
+        chain = self._relaxed_chain(s)
+        if chain is None:
+            return None
+        return zigzag_path(s, self.goal, chain, self._windows_near, self._inside, leg_m=leg_m,
+                           step_m=self.spec.step_m, step_rad=self.spec.sample_step_rad)  # fmt: skip
 
     def planar_infimum(self, start: ArrayLike) -> float:
         """Infimum of the planar length (m) of visible paths from ``start`` (rotation free; see _build_relaxed)."""

@@ -98,6 +98,7 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
         recover_timeout_s=s.recover_timeout_s,
         allow_reverse=cfg.gait.allow_reverse,
         sidestep_trigger_rad=s.sidestep_trigger_rad,
+        track_max_segments=s.track_max_segments,
         sidestep_max_m=s.sidestep_max_m,
         sidestep_max_uses=s.sidestep_max_uses,
         fine=FineParams(
@@ -136,6 +137,7 @@ def goal_settings(cfg: RobotConfig) -> GoalSettings:
         controller=s.controller,
         plan_margin_rad=s.plan_margin_rad,
         plan_resolution_m=s.plan_resolution_m,
+        plan_zigzag_leg_m=s.plan_zigzag_leg_m,
     )
 
 
