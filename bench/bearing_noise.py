@@ -46,6 +46,7 @@ Pose = tuple[float, float, float]
 U_SHIFTS_PX = (0.05, 0.1, 0.25, 0.5, 1.0, 2.0)
 R_SHIFTS_PX = (0.1, 0.25, 0.5, 1.0)
 ROLLS_RAD = (0.0, 0.002, 0.004, 0.008, 0.02)
+RADIUS_BINS_PX = (0.0, 8.0, 12.0, 16.0, 20.0, 60.0)
 DIST_BINS_M = (0.0, 1.0, 1.5, 2.0, 2.5, 3.5, 6.0)
 
 
@@ -109,6 +110,7 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True) -> dic
     out: dict[str, Any] = {}
     for name in ("pixels", "bearings"):
         col: list[float] = []
+        radii: list[float] = []
         white: list[float] = []
         u_pairs: dict[float, tuple[list[float], list[float]]] = {d: ([], []) for d in U_SHIFTS_PX}
         r_pairs: dict[float, tuple[list[float], list[float]]] = {d: ([], []) for d in R_SHIFTS_PX}
@@ -130,6 +132,7 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True) -> dic
             if base is None:
                 continue
             col += base[0].tolist()
+            radii += levels.radius_px(pose).tolist()
             for roll in ROLLS_RAD:
                 rolled = base if roll == 0 else obs(pose, 0.0, roll, seed=5)
                 if rolled is not None:
@@ -160,7 +163,12 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True) -> dic
                 bearing += [(dist, float(e)) for e in err]
         if progress:
             print(file=sys.stderr)
-        c, wh = np.asarray(col), np.asarray(white)
+        c, wh, rad = np.asarray(col), np.asarray(white), np.asarray(radii)
+        by_radius = []
+        for lo, hi in itertools.pairwise(RADIUS_BINS_PX):
+            m = (rad >= lo) & (rad < hi)
+            by_radius.append({"lo_px": lo, "hi_px": hi, "n": int(m.sum()),
+                              "std_px": float(c[m].std()) if m.sum() > 1 else None})  # fmt: skip
         be = np.asarray(bearing)
         by_distance = []
         for lo, hi in itertools.pairwise(DIST_BINS_M):
@@ -175,6 +183,7 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True) -> dic
             "column_mean_px": float(c.mean()),
             "column_std_px": float(c.std()),
             "white_std_px": float(wh.std() / math.sqrt(2)) if len(wh) else None,
+            "column_by_radius": by_radius,
             "column_by_roll": [{"roll_rad": r, "n": len(v), "mean_px": float(np.mean(v)) if v else None,
                                 "std_px": float(np.std(v)) if v else None} for r, v in by_roll.items()],
             "corr_after_u_shift": {str(d): _corr(*u_pairs[d]) for d in U_SHIFTS_PX},
@@ -208,6 +217,9 @@ def report(res: dict[str, Any], command: str) -> str:
         f"| column error std (px) | {_f(p['column_std_px'])} | {_f(b['column_std_px'])} |",
         f"| white part, std (px) | {_f(p['white_std_px'])} | {_f(b['white_std_px'])} |",
     ]
+    for rp, rb in zip(p["column_by_radius"], b["column_by_radius"], strict=True):
+        lines.append(f"| column error std (px), image radius {rp['lo_px']:g}–{rp['hi_px']:g} px (n {rp['n']} / "
+                     f"{rb['n']}) | {_f(rp['std_px'])} | {_f(rb['std_px'])} |")  # fmt: skip
     for rp, rb in zip(p["column_by_roll"], b["column_by_roll"], strict=True):
         lines.append(f"| column error mean / std (px), camera roll {rp['roll_rad']:g} rad | "
                      f"{_f(rp['mean_px'])} / {_f(rp['std_px'])} | "

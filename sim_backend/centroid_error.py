@@ -51,7 +51,10 @@ class CentroidErrorModel:
     mean ``bias_px`` and std ``sigma_px``; when the edges are tilted across the pixel grid (the gait's roll, or
     pitch seen off the image centre), their quantisation averages along the blob and the error falls towards
     ``tilted_bias_px`` / ``tilted_sigma_px``, as exp(−tilt / ``tilt_scale_px``), where the tilt is how far the
-    beacon's axis moves in column from the bottom of its blob to the top (px).
+    beacon's axis moves in column from the bottom of its blob to the top (px). Beacons whose image radius
+    exceeds ``near_radius_px`` (nearer than about 1.5 m with the default beacons and lens) have a larger error:
+    the std grows by 1 for every ``near_growth_px`` of radius beyond it (measured: about ×1.2 at 16–20 px and
+    ×1.7 beyond 20 px).
     """
 
     bias_px: float = 0.085
@@ -59,16 +62,23 @@ class CentroidErrorModel:
     tilted_bias_px: float = 0.045
     tilted_sigma_px: float = 0.14
     tilt_scale_px: float = 0.45
+    near_radius_px: float = 14.0
+    near_growth_px: float = 9.0
     noise_px: float = 0.03
     scale: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("bias_px", "sigma_px", "tilted_bias_px", "tilted_sigma_px", "tilt_scale_px", "noise_px", "scale"):
+        for name in ("bias_px", "sigma_px", "tilted_bias_px", "tilted_sigma_px", "tilt_scale_px", "near_radius_px",
+                     "near_growth_px", "noise_px", "scale"):  # fmt: skip
             v = getattr(self, name)
             if not math.isfinite(v):
                 raise ValueError(f"CentroidErrorModel.{name} must be finite, got {v!r}")
-        if min(self.sigma_px, self.tilted_sigma_px, self.noise_px, self.scale) < 0 or not self.tilt_scale_px > 0:
-            raise ValueError(f"CentroidErrorModel: sigmas, noise and scale must be ≥ 0, tilt_scale_px > 0: {self}")
+        if min(self.sigma_px, self.tilted_sigma_px, self.noise_px, self.scale) < 0 or not (
+            self.tilt_scale_px > 0 and self.near_growth_px > 0
+        ):
+            raise ValueError(
+                f"CentroidErrorModel: sigmas, noise and scale must be ≥ 0, tilt_scale_px and near_growth_px > 0: {self}"
+            )
 
     @property
     def off(self) -> bool:
@@ -78,12 +88,13 @@ class CentroidErrorModel:
         """One run's fields (one per beacon), drawn from ``rng``."""
         return CentroidErrorField(self, rng.standard_normal((beacons, CELLS_U, CELLS_R)))
 
-    def bias_and_sigma(self, tilt_px: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """The mean and std of the column error at this edge tilt (px), per beacon."""
+    def bias_and_sigma(self, tilt_px: ArrayLike, r_px: ArrayLike = 0.0) -> tuple[FloatArray, FloatArray]:
+        """The mean and std of the column error at this edge tilt and image radius (px), per beacon."""
         k = np.exp(-np.abs(np.asarray(tilt_px, dtype=np.float64)) / self.tilt_scale_px)
         bias = self.tilted_bias_px + (self.bias_px - self.tilted_bias_px) * k
         sigma = self.tilted_sigma_px + (self.sigma_px - self.tilted_sigma_px) * k
-        return self.scale * bias, self.scale * sigma
+        near = 1.0 + np.maximum(np.asarray(r_px, dtype=np.float64) - self.near_radius_px, 0.0) / self.near_growth_px
+        return self.scale * bias, self.scale * sigma * near
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,7 +123,7 @@ class CentroidErrorField:
         """The column error (px) of each beacon's centroid at image column ``u_px``, radius ``r_px`` and edge
         tilt ``tilt_px``; finite inputs only. The white part is drawn from ``rng`` (nothing drawn when off)."""
         m = self.model
-        bias, sigma = m.bias_and_sigma(tilt_px)
+        bias, sigma = m.bias_and_sigma(tilt_px, r_px)
         du = bias + sigma * self.unit_field(u_px, r_px)
         if m.noise_px > 0 and m.scale > 0:
             du = du + rng.normal(0.0, m.scale * m.noise_px, du.shape)
