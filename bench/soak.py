@@ -56,7 +56,7 @@ class Memory:
 
     samples: list[tuple[float, float]] = field(default_factory=list)
 
-    def summary(self, warmup_s: float) -> dict[str, float | None]:
+    def summary(self, warmup_s: float) -> dict[str, float | None | list[list[float]]]:
         late = [(t, m) for t, m in self.samples if t >= warmup_s]
         slope = None
         if len(late) >= 3 and late[-1][0] - late[0][0] > 60.0:
@@ -69,6 +69,7 @@ class Memory:
             "max_mib": round(max(m for _, m in self.samples), 1) if self.samples else None,
             "slope_mib_per_h": None if slope is None else round(slope, 2),
             "samples": len(self.samples),
+            "curve": [[round(t, 1), round(m, 1)] for t, m in self.samples[:: max(1, len(self.samples) // 60)]],
         }
 
 
