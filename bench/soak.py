@@ -56,7 +56,7 @@ class Memory:
 
     samples: list[tuple[float, float]] = field(default_factory=list)
 
-    def summary(self, warmup_s: float) -> dict[str, float | None | list[list[float]]]:
+    def summary(self, warmup_s: float) -> dict[str, float | list[list[float]] | None]:
         late = [(t, m) for t, m in self.samples if t >= warmup_s]
         slope = None
         if len(late) >= 3 and late[-1][0] - late[0][0] > 60.0:

@@ -127,16 +127,26 @@ def center_direction(nav: NavigationFunction) -> FloatArray:
 
 
 def destabilising_sign(nav: NavigationFunction, manifold: ManifoldFunction, scale: float = 1e-3) -> float:
-    """s of eq. 47: near W^c the signs of div f₂ (σ₁) and G must match (checked on both sides of the goal)."""
+    """s of eq. 47: near W^c the signs of div f₂ (σ₁) and G must match (checked on both sides of the goal).
+
+    The rule is a limit at the goal: along W^c, G is odd in the offset h while div f₂ = a·h + b·h² + … has an
+    even part, which for some goals dominates already at h ~ 10⁻³ and makes the two sides disagree. So the
+    sides are probed at ``scale``, then 10× and 100× closer, and the first scale where all four probes agree
+    decides; only when none does is the goal refused.
+    """
     v0 = center_direction(nav)
     div = DivergenceSigma()
-    signs = []
-    for h in (scale, -scale, 0.3 * scale, -0.3 * scale):
-        q = (nav.goal + h * v0)[None, :]
-        _, grad, ok = nav.evaluate(q)
-        if not ok[0]:
-            continue
-        signs.append(np.sign(div(q, grad)[0] * manifold.G(q)[0]))
-    if not signs or len(set(signs)) != 1 or signs[0] == 0:
-        raise ValueError(f"cannot choose the sign of σ₃: inconsistent signs {signs} near the goal")
-    return float(signs[0])
+    tried: list[list[float]] = []
+    for k in (1.0, 0.1, 0.01):
+        signs: list[float] = []
+        for h in (scale * k, -scale * k, 0.3 * scale * k, -0.3 * scale * k):
+            q = (nav.goal + h * v0)[None, :]
+            _, grad, ok = nav.evaluate(q)
+            if not ok[0]:
+                continue
+            signs.append(float(np.sign(div(q, grad)[0] * manifold.G(q)[0])))
+        if signs and len(set(signs)) == 1 and signs[0] != 0:
+            return signs[0]
+        tried.append(signs)
+    raise ValueError(f"cannot choose the sign of σ₃: inconsistent signs {tried} near the goal (offsets {scale:g} "
+                     f"to {scale * 0.01:g})")  # fmt: skip
