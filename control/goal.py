@@ -170,7 +170,10 @@ def _path_field(settings: GoalSettings, zeta_goal: tuple[float, float, float]) -
         margin = (nav.zeta_max - z[:, 0] > m) & (z[:, 2] - nav.zeta_min > m) & (z[:, 0] - z[:, 2] - nav.zeta_d > m / 2)
         return np.asarray(nav.inside(q), dtype=bool) & margin
 
-    spec = LatticeSpec(resolution_m=settings.plan_resolution_m, zigzag_leg_m=settings.plan_zigzag_leg_m)
+    # shortcuts over at most 12 vertices: the same paths from the pixel campaign's 40 frontal and lateral starts
+    # as over any span, at half the query time (~50 ms, inside the supervisor's step: docs/results/soak)
+    spec = LatticeSpec(resolution_m=settings.plan_resolution_m, zigzag_leg_m=settings.plan_zigzag_leg_m,
+                       refine_span=12)  # fmt: skip
     return ShortestPathField(nav.goal, inside, navigation_bounds(nav), spec)
 
 

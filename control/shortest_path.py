@@ -81,6 +81,7 @@ class LatticeSpec:
     sample_step_rad: float = 0.02  # visibility samples along rotations
     connect_radius_cells: int = 3  # start/goal connect to the nodes within this many cells
     refine: bool = True  # shortcut the lattice path
+    refine_span: int = 0  # shortcuts skip at most this many path vertices (0: any; fewer is faster)
     polish: bool = True  # metric objective with margins: optimise the path's controls locally (SLSQP)
     polish_segments: int = 40  # number of constant-control segments of the polished path
     polish_iterations: int = 300  # SLSQP iteration limit
@@ -101,6 +102,8 @@ class LatticeSpec:
             raise ControlError(f"sample_step_rad must be > 0, got {self.sample_step_rad}")
         if self.connect_radius_cells < 1:
             raise ControlError(f"connect_radius_cells must be ≥ 1, got {self.connect_radius_cells}")
+        if int(self.refine_span) != self.refine_span or self.refine_span < 0:
+            raise ControlError(f"refine_span must be an integer ≥ 0, got {self.refine_span}")
         if not (math.isfinite(self.zigzag_leg_m) and self.zigzag_leg_m >= 0):
             raise ControlError(f"zigzag_leg_m must be finite and ≥ 0, got {self.zigzag_leg_m}")
 
@@ -828,6 +831,9 @@ class ShortestPathField:
             verts = np.vstack([pieces[0].samples[0]] + [p.samples[-1] for p in pieces])
             m = len(verts)
             ii, kk = np.triu_indices(m, k=2)
+            if self.spec.refine_span > 0:
+                near = kk - ii <= self.spec.refine_span
+                ii, kk = ii[near], kk[near]
             c = self._connect(verts[ii], verts[kk])
             sc_cost = np.where(c["ok"], c["cost"], np.inf)
             best = np.full(m, np.inf)

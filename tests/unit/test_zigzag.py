@@ -94,3 +94,12 @@ def test_the_supervisors_planner_uses_the_zigzag_when_configured_and_shorter(fie
 
 def test_a_start_that_joins_no_relaxed_position_gets_no_zigzag(field: ShortestPathField) -> None:
     assert field.zigzag((40.0, -40.0, 0.0)) is None
+
+
+def test_a_limited_shortcut_span_gives_the_same_path_here_and_a_bad_span_is_refused(field: ShortestPathField) -> None:
+    assert field.spec.refine_span == 12  # the supervisor's planner
+    full = ShortestPathField(field.goal, field.inside, field.bounds, LatticeSpec(resolution_m=0.04))
+    for start in ((-1.022, -1.189, -0.618), (0.634, -1.115, 0.409)):
+        assert field.length(start).planar_m == pytest.approx(full.length(start).planar_m, rel=1e-9)
+    with pytest.raises(ControlError, match="refine_span"):
+        LatticeSpec(refine_span=-2)
