@@ -55,9 +55,9 @@ class Segment:
 class TrackParams:
     speed_mps: float = 0.3
     slow_mps: float = 0.1
-    slow_within_m: float = 0.15
+    slow_within_m: float = 0.04
     turn_radps: float = 0.6
-    k_heading: float = 2.0  # 1/s
+    k_heading: float = 4.0  # 1/s
     k_cross: float = 3.0  # 1/m: steer atan(k·e_y) towards the line …
     max_steer_rad: float = 0.2  # … at most this far off the segment's heading
     rotate_tol_rad: float = 0.02
