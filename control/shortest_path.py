@@ -1169,20 +1169,33 @@ class ShortestPathField:
 
     def _window_at(self, pose: FloatArray) -> tuple[float, float]:
         """(centre, half-width) of the headings in Q at the position of ``pose`` (which is in Q)."""
-        steps = np.arange(1, 316) * 0.02
-        out = []
+        c, w = self._windows_from(np.asarray(pose[None, :2], dtype=float), np.array([float(pose[2])]), 315)
+        return float(c[0]), float(w[0])
+
+    def _windows_from(self, p: FloatArray, seed: FloatArray, n_steps: int) -> tuple[FloatArray, FloatArray]:
+        """Windows (centre, half-width) of the headings in Q at positions p (P, 2), each searched outwards from
+        a heading in Q there (``seed``) in steps of 0.02 rad, at most ``n_steps`` each way, and bisected at its
+        edges; (0, π/2) where one way never leaves Q."""
+        steps = np.arange(1, n_steps + 1) * 0.02
+        edges = []
         for sgn in (-1.0, 1.0):
-            th = pose[2] + sgn * steps
-            ok = self._inside(np.column_stack([np.full(len(th), pose[0]), np.full(len(th), pose[1]), th]))
-            bad = np.flatnonzero(~ok)
-            if len(bad) == 0:
-                return 0.0, np.pi / 2
-            k = int(bad[0])
-            th_in = pose[2] + sgn * (steps[k - 1] if k > 0 else 0.0)
-            out.append(float(self._edge_bisect(np.array([pose[0]]), np.array([pose[1]]), np.array([th_in]),
-                                               np.array([th[k]]))[0]))
-        lo, hi = out
-        return (lo + hi) / 2, min((hi - lo) / 2, np.pi / 2)
+            th = seed[:, None] + sgn * steps[None, :]
+            poses = np.column_stack([np.repeat(p, len(steps), axis=0), th.ravel()])
+            bad = ~self._inside(poses).reshape(len(p), len(steps))
+            edges.append(np.where(bad.any(axis=1), np.argmax(bad, axis=1), -1))
+        full = (edges[0] < 0) | (edges[1] < 0)
+        centre, half = np.zeros(len(p)), np.full(len(p), np.pi / 2)
+        part = ~full
+        if part.any():
+            lo, hi = (
+                self._edge_bisect(p[part, 0], p[part, 1],
+                                  seed[part] + sgn * np.where(k > 0, steps[np.maximum(k - 1, 0)], 0.0),
+                                  seed[part] + sgn * steps[k])
+                for sgn, k in ((-1.0, edges[0][part]), (1.0, edges[1][part]))
+            )
+            centre[part] = (lo + hi) / 2
+            half[part] = np.minimum((hi - lo) / 2, np.pi / 2)
+        return centre, half
 
     def _relaxed_value(self, start: FloatArray) -> float:
         """The relaxed (infimum) planar length from ``start``: its window's gauge to a nearby position + distance."""
@@ -1238,7 +1251,7 @@ class ShortestPathField:
     def _windows_near(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Windows (centre, half-width) of the headings in Q at positions (P, 2), searched outwards from the
         nearest lattice position's window centre in steps of 0.02 rad and bisected; NaN where that heading is
-        not in Q (see :meth:`_window_at`, the same for one pose)."""
+        not in Q (:meth:`_windows_from`)."""
         h = self.spec.resolution_m
         p = np.asarray(points, dtype=float).reshape(-1, 2)
         n = len(p)
@@ -1249,28 +1262,8 @@ class ShortestPathField:
         ok = np.isfinite(seed)
         ok[ok] = self._inside(np.column_stack([p[ok], seed[ok]]))
         idx = np.flatnonzero(ok)
-        if len(idx) == 0:
-            return centre, half
-        steps = np.arange(1, 158) * 0.02  # up to π each way
-        edges = []
-        for sgn in (-1.0, 1.0):
-            th = seed[idx, None] + sgn * steps[None, :]
-            poses = np.column_stack([np.repeat(p[idx], len(steps), axis=0), th.ravel()])
-            bad = ~self._inside(poses).reshape(len(idx), len(steps))
-            first = np.where(bad.any(axis=1), np.argmax(bad, axis=1), -1)
-            edges.append(first)
-        full = (edges[0] < 0) | (edges[1] < 0)
-        centre[idx[full]], half[idx[full]] = 0.0, np.pi / 2
-        part = ~full
-        if part.any():
-            lo, hi = (
-                self._edge_bisect(p[idx[part], 0], p[idx[part], 1],
-                                  seed[idx[part]] + sgn * np.where(k > 0, steps[np.maximum(k - 1, 0)], 0.0),
-                                  seed[idx[part]] + sgn * steps[k])
-                for sgn, k in ((-1.0, edges[0][part]), (1.0, edges[1][part]))
-            )
-            centre[idx[part]] = (lo + hi) / 2
-            half[idx[part]] = np.minimum((hi - lo) / 2, np.pi / 2)
+        if len(idx):
+            centre[idx], half[idx] = self._windows_from(p[idx], seed[idx], 157)  # up to π each way
         return centre, half
 
     def zigzag(self, start: ArrayLike, leg_m: float = 0.25) -> tuple[FloatArray, float] | None:
