@@ -201,23 +201,28 @@ class BearingsCamera:
                                          np.where(ok, tilt, 0.0), rng)  # fmt: skip
             cents[:, 0] += np.where(inside, du, 0.0)
         extra = rng.normal(0.0, noise_rad, 3) if noise_rad > 0 else np.zeros(3)
-        seen = coarse_bearings(cents, self._k, self._d) + extra
         areas = np.zeros(3)
+
+        def refused(status: Status) -> BearingResult:  # seen_zeta as the pipeline reports it: coarse bearings
+            seen = coarse_bearings(cents, self._k, self._d) + extra
+            return BearingResult(status, None, cents, areas, seen_zeta=seen)
+
         if not inside.all():
-            return BearingResult(Status.MISSING_BEACON, None, cents, areas, seen_zeta=seen)
+            return refused(Status.MISSING_BEACON)
         u = px[:, 0]
         m = self.edge_margin_px
         if ((u - r_px) <= m).any() or ((u + r_px) >= w - m).any():
-            return BearingResult(Status.AT_IMAGE_EDGE, None, cents, areas, seen_zeta=seen)
+            return refused(Status.AT_IMAGE_EDGE)
         for i, j in ((0, 1), (1, 2), (0, 2)):
             if abs(u[i] - u[j]) - (r_px[i] + r_px[j]) < self.min_gap_px:
-                return BearingResult(Status.MERGED, None, cents, areas, seen_zeta=seen)
+                return refused(Status.MERGED)
         xn = undistort_to_normalised(cents, self._k, self._d)
         zeta, slope, _ = bearings_from_normalised(xn, formula=self.roll_formula,
                                                   pitch_compensation=self.pitch_compensation)  # fmt: skip
         zeta = zeta + extra
         if not zeta[0] > zeta[1] > zeta[2]:
-            return BearingResult(Status.OUT_OF_ORDER, None, cents, areas, slope, seen_zeta=seen)
+            return BearingResult(Status.OUT_OF_ORDER, None, cents, areas, slope,
+                                 seen_zeta=coarse_bearings(cents, self._k, self._d) + extra)  # fmt: skip
         return BearingResult(Status.OK, zeta, cents, areas, slope, seen_zeta=zeta.copy())
 
 
