@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from control.camera_map import wrap_angle
+from control.checks import check_numbers
 
 
 class Phase(StrEnum):
@@ -55,13 +56,10 @@ class FineParams:
     attempts: int = 4
 
     def __post_init__(self) -> None:
-        for name in ("max_heading_rad", "position_tol_m", "heading_tol_rad", "max_tilt_rad", "turn_gain",
-                     "max_turn_radps", "align_tol_rad"):  # fmt: skip
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"FineParams.{name} must be finite and > 0, got {v}")
-        if not (math.isfinite(self.radius_m) and self.radius_m >= 0) or self.attempts < 1:
-            raise ValueError(f"FineParams: need radius_m ≥ 0 and attempts ≥ 1, got {self.radius_m}, {self.attempts}")
+        check_numbers(self, nonnegative=("radius_m",), positive=("max_heading_rad", "position_tol_m",
+                      "heading_tol_rad", "max_tilt_rad", "turn_gain", "max_turn_radps", "align_tol_rad"))
+        if self.attempts < 1:
+            raise ValueError(f"FineParams.attempts must be ≥ 1, got {self.attempts}")
 
     @property
     def enabled(self) -> bool:

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from control.camera_map import wrap_angle
+from control.checks import check_numbers
 from control.errors import ControlError
 
 
@@ -70,14 +71,10 @@ class TrackParams:
     min_rotation_rad: float = 0.02  # smaller heading changes are not a rotation segment
 
     def __post_init__(self) -> None:
-        for name in ("speed_mps", "slow_mps", "turn_radps", "k_heading", "k_cross", "max_steer_rad",
-                     "rotate_tol_rad", "max_cross_m", "max_heading_rad", "patience_s", "min_turn_radps",
-                     "min_segment_m", "min_rotation_rad"):  # fmt: skip
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ControlError(f"TrackParams.{name} must be finite and > 0, got {v}")
-        if not (math.isfinite(self.walk_through_rad) and self.walk_through_rad >= 0):
-            raise ControlError(f"TrackParams.walk_through_rad must be finite and ≥ 0, got {self.walk_through_rad}")
+        check_numbers(self, nonnegative=("walk_through_rad",), error=ControlError,
+                      positive=("speed_mps", "slow_mps", "turn_radps", "k_heading", "k_cross", "max_steer_rad",
+                                "rotate_tol_rad", "max_cross_m", "max_heading_rad", "patience_s", "min_turn_radps",
+                                "min_segment_m", "min_rotation_rad"))  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ import numpy as np
 from control import fine_approach as fa
 from control import path_tracking as pt
 from control.camera_map import camera_map, inverse_camera_map
+from control.checks import check_numbers
 from control.errors import ControlError
 from control.fields import escape_input, xi_parts
 from control.hybrid import ExperimentalParams, discrete_speed_scaling, regulated_f2_inputs
@@ -161,10 +162,8 @@ class SupervisorParams:
             raise ControlError("min_dwell_f1_s, emergency_stop_s must be ≥ 0 and flip_confirm ≥ 1")
         if not self.emergency_turn_radps > 0:
             raise ControlError(f"emergency_turn_radps must be > 0, got {self.emergency_turn_radps}")
-        for name in ("edge_slow_rad", "edge_guard_rad", "actuation_lag_s", "settle_dwell_s"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ControlError(f"{name} must be finite and ≥ 0, got {v}")
+        check_numbers(self, nonnegative=("edge_slow_rad", "edge_guard_rad", "actuation_lag_s", "settle_dwell_s",
+                                         "search_margin_rad"), error=ControlError)  # fmt: skip
         if not 0 < self.pose_filter_gain <= 1:
             raise ControlError(f"pose_filter_gain must lie in (0, 1], got {self.pose_filter_gain}")
         if not self.pose_filter_max_gap_s > 0:
@@ -174,20 +173,9 @@ class SupervisorParams:
                 f"settle_exit_scale must be ≥ 1 and settle_min_samples ≥ 1, got {self.settle_exit_scale}, "
                 f"{self.settle_min_samples}"
             )
-        for name in (
-            "sweep_turn_radps",
-            "search_max_turn_rad",
-            "recover_speed_mps",
-            "recover_turn_radps",
-            "recover_max_distance_m",
-            "recover_timeout_s",
-            "out_of_order_timeout_s",
-        ):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ControlError(f"{name} must be finite and > 0, got {v}")
-        if not (np.isfinite(self.search_margin_rad) and self.search_margin_rad >= 0):
-            raise ControlError(f"search_margin_rad must be finite and ≥ 0, got {self.search_margin_rad}")
+        check_numbers(self, positive=("sweep_turn_radps", "search_max_turn_rad", "recover_speed_mps",
+                                      "recover_turn_radps", "recover_max_distance_m", "recover_timeout_s",
+                                      "out_of_order_timeout_s"), error=ControlError)  # fmt: skip
         if not self.edge_turn_radps > 0:
             raise ControlError(f"edge_turn_radps must be > 0, got {self.edge_turn_radps}")
         if self.fine.enabled and self.settle_dwell_s <= 0:

@@ -1044,6 +1044,17 @@ def config_to_dict(cfg: RobotConfig) -> dict[str, Any]:
     return msgspec.to_builtins(cfg)  # type: ignore[no-any-return]
 
 
+def same_named(section: _Section, *names: str) -> dict[str, Any]:
+    """The values of ``names`` in ``section``, by name: the keyword arguments of a domain object whose fields are
+    named like the knobs (``PipelineConfig(**same_named(cfg.vision, "min_area_px", ...))``). A name the section
+    does not declare is a programming error (KeyError naming it), not a silent default."""
+    knobs = section_knobs(type(section))
+    missing = [n for n in names if n not in knobs]
+    if missing:
+        raise KeyError(f"{type(section).__name__} has no knob {', '.join(missing)}")
+    return {n: getattr(section, n) for n in names}
+
+
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     """``--config FILE`` and repeatable ``--set section.field=value``."""
     parser.add_argument(

@@ -35,11 +35,12 @@ import heapq
 import itertools
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
 
+from control.checks import check_numbers
 from control.pose_estimate import estimate
 from drivers.can_bus import ReceivedFrame
 from drivers.gait_driver import GaitDriverCore
@@ -93,9 +94,7 @@ class Latencies:
     jitter_s: float = 0.0003
 
     def __post_init__(self) -> None:
-        for k, v in asdict(self).items():
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"Latencies.{k} must be finite and ≥ 0, got {v}")
+        check_numbers(self, nonnegative=[f.name for f in fields(self)])
 
 
 @dataclass(frozen=True)

@@ -25,11 +25,12 @@ than ``du`` does (the bench shows the bearing error is the column error over the
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from control.checks import check_numbers
 
 FloatArray = NDArray[np.float64]
 
@@ -68,17 +69,9 @@ class CentroidErrorModel:
     scale: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("bias_px", "sigma_px", "tilted_bias_px", "tilted_sigma_px", "tilt_scale_px", "near_radius_px",
-                     "near_growth_px", "noise_px", "scale"):  # fmt: skip
-            v = getattr(self, name)
-            if not math.isfinite(v):
-                raise ValueError(f"CentroidErrorModel.{name} must be finite, got {v!r}")
-        if min(self.sigma_px, self.tilted_sigma_px, self.noise_px, self.scale) < 0 or not (
-            self.tilt_scale_px > 0 and self.near_growth_px > 0
-        ):
-            raise ValueError(
-                f"CentroidErrorModel: sigmas, noise and scale must be ≥ 0, tilt_scale_px and near_growth_px > 0: {self}"
-            )
+        check_numbers(self, finite=("bias_px", "tilted_bias_px", "near_radius_px"),
+                      nonnegative=("sigma_px", "tilted_sigma_px", "noise_px", "scale"),
+                      positive=("tilt_scale_px", "near_growth_px"))  # fmt: skip
 
     @property
     def off(self) -> bool:

@@ -31,6 +31,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
+from control.checks import check_numbers
 from drivers import gait_protocol as gp
 from drivers.can_bus import (
     CanLink,
@@ -68,12 +69,8 @@ class MotorStackConfig:
     fault_hold_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("watchdog_s", "status_rate_hz", "physics_rate_hz", "truth_rate_hz", "max_turn_radps"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
-                raise MotorStackConfigError(f"MotorStackConfig.{name} must be a positive number, got {v!r}")
-        if not (isinstance(self.fault_hold_s, int | float) and self.fault_hold_s >= 0):
-            raise MotorStackConfigError(f"MotorStackConfig.fault_hold_s must be ≥ 0, got {self.fault_hold_s!r}")
+        check_numbers(self, nonnegative=("fault_hold_s",), error=MotorStackConfigError,
+                      positive=("watchdog_s", "status_rate_hz", "physics_rate_hz", "truth_rate_hz", "max_turn_radps"))
         speeds = tuple(self.gait_speeds_mps)
         if not speeds or speeds[0] != 0 or any(b <= a for a, b in itertools.pairwise(speeds)):
             raise MotorStackConfigError(

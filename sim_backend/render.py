@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from control.camera_map import LINEAR_LANDMARK, Landmark, camera_map
+from control.checks import check_numbers
 from sim_backend.camera_model import NEAR_PLANE_M, CameraModel, rot_x, rot_y, rot_z
 
 FloatArray = NDArray[np.float64]
@@ -59,12 +60,7 @@ class Cylinder:
     bgr: BGR = (128, 128, 128)
 
     def __post_init__(self) -> None:
-        for name in ("x_m", "y_m", "radius_m", "height_m"):
-            v = getattr(self, name)
-            if not math.isfinite(float(v)):
-                raise ValueError(f"Cylinder.{name} must be finite, got {v!r}")
-        if self.radius_m <= 0 or self.height_m <= 0:
-            raise ValueError(f"Cylinder radius and height must be > 0 m, got {self.radius_m}, {self.height_m}")
+        check_numbers(self, finite=("x_m", "y_m"), positive=("radius_m", "height_m"))
         if len(self.bgr) != 3 or not all(0 <= int(c) <= 255 for c in self.bgr):
             raise ValueError(f"Cylinder.bgr must be three integers in 0..255, got {self.bgr!r}")
 
@@ -132,12 +128,8 @@ class Disturbance:
     blur_sigma_px: float = 0.6
 
     def __post_init__(self) -> None:
-        for name in ("roll_rad", "pitch_rad", "light_gain", "light_field", "noise_sigma", "blur_sigma_px"):
-            v = getattr(self, name)
-            if not math.isfinite(float(v)):
-                raise ValueError(f"Disturbance.{name} must be finite, got {v!r}")
-        if self.light_gain < 0 or self.light_field < 0 or self.noise_sigma < 0 or self.blur_sigma_px < 0:
-            raise ValueError(f"Disturbance gains, noise and blur must be ≥ 0, got {self}")
+        check_numbers(self, finite=("roll_rad", "pitch_rad"),
+                      nonnegative=("light_gain", "light_field", "noise_sigma", "blur_sigma_px"))
 
 
 @dataclass(frozen=True, eq=False)

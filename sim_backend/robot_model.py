@@ -28,6 +28,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from control.checks import check_numbers
+
 
 class RobotModelError(ValueError):
     """An invalid model parameter, step size or command; the message names the field."""
@@ -52,20 +54,10 @@ class RobotModelConfig:
     roll_amplitude_rad: float = 0.02
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise RobotModelError(f"RobotModelConfig.{f.name} must be a finite number, got {v!r}")
-            strictly = f.name in (
-                "speed_time_constant_s",
-                "turn_time_constant_s",
-                "slip_correlation_s",
-                "stride_length_m",
-                "activity_speed_mps",
-            )
-            if (strictly and v <= 0) or v < 0:
-                bound = "> 0" if strictly else "≥ 0"
-                raise RobotModelError(f"RobotModelConfig.{f.name} must be {bound}, got {v!r}")
+        positive = ("speed_time_constant_s", "turn_time_constant_s", "slip_correlation_s", "stride_length_m",
+                    "activity_speed_mps")  # fmt: skip
+        rest = [f.name for f in fields(self) if f.name not in positive]
+        check_numbers(self, nonnegative=rest, positive=positive, error=RobotModelError)
         if self.slip_mean >= 1:
             raise RobotModelError(f"RobotModelConfig.slip_mean must be < 1, got {self.slip_mean!r}")
 

@@ -35,7 +35,7 @@ from control.path_tracking import TrackParams
 from control.supervisor import SupervisorParams
 from control.supervisor_core import CoreSettings, PathsMode, SupervisorCore
 from runtime import keys
-from runtime.config import GaitSection, RobotConfig
+from runtime.config import GaitSection, RobotConfig, same_named
 from runtime.messages import DriverStatus, Goal, GoalReply, PoseEstimate
 from runtime.node import Node
 from runtime.processes import wiring
@@ -78,29 +78,15 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
         max_turn_radps=cfg.gait.max_turn_radps,
     )
     return SupervisorParams(
-        gamma=s.gamma,
-        epsilon=s.epsilon,
+        **same_named(s, "gamma", "epsilon", "emergency_turn_radps", "edge_slow_rad", "edge_turn_radps",
+                     "edge_guard_rad", "actuation_lag_s", "settle_dwell_s", "pose_filter_gain", "sweep_turn_radps",
+                     "search_max_turn_rad", "search_margin_rad", "recover_speed_mps", "recover_max_distance_m",
+                     "recover_timeout_s", "sidestep_trigger_rad", "track_max_segments", "sidestep_max_m",
+                     "sidestep_max_uses"),
         min_dwell_f1_s=s.f1_timeout_s,
         emergency_stop_s=s.emergency_after_s,
-        emergency_turn_radps=s.emergency_turn_radps,
-        edge_slow_rad=s.edge_slow_rad,
-        edge_turn_radps=s.edge_turn_radps,
-        edge_guard_rad=s.edge_guard_rad,
-        actuation_lag_s=s.actuation_lag_s,
-        settle_dwell_s=s.settle_dwell_s,
-        pose_filter_gain=s.pose_filter_gain,
-        sweep_turn_radps=s.sweep_turn_radps,
-        search_max_turn_rad=s.search_max_turn_rad,
-        search_margin_rad=s.search_margin_rad,
-        recover_speed_mps=s.recover_speed_mps,
         recover_turn_radps=min(s.recover_turn_radps, cfg.gait.max_turn_radps),
-        recover_max_distance_m=s.recover_max_distance_m,
-        recover_timeout_s=s.recover_timeout_s,
         allow_reverse=cfg.gait.allow_reverse,
-        sidestep_trigger_rad=s.sidestep_trigger_rad,
-        track_max_segments=s.track_max_segments,
-        sidestep_max_m=s.sidestep_max_m,
-        sidestep_max_uses=s.sidestep_max_uses,
         fine=FineParams(
             radius_m=s.fine_radius_m if cfg.gait.allow_reverse else 0.0,  # its manoeuvre walks backwards
             position_tol_m=s.fine_position_tol_m,
@@ -129,15 +115,8 @@ def goal_settings(cfg: RobotConfig) -> GoalSettings:
     return GoalSettings(
         landmark_from_config(cfg),
         fov_half_rad=navigation_fov_half_rad(cfg),
-        d_max_m=s.d_max_m,
-        nav_k=s.nav_k,
-        nav_kappa=s.nav_kappa,
-        sigma=s.sigma,
-        sigma_order=s.sigma_order,
-        controller=s.controller,
-        plan_margin_rad=s.plan_margin_rad,
-        plan_resolution_m=s.plan_resolution_m,
-        plan_zigzag_leg_m=s.plan_zigzag_leg_m,
+        **same_named(s, "d_max_m", "nav_k", "nav_kappa", "sigma", "sigma_order", "controller", "plan_margin_rad",
+                     "plan_resolution_m", "plan_zigzag_leg_m"),
     )
 
 

@@ -18,7 +18,7 @@ from drivers.camera_sources import CaptureSettings
 from drivers.can_bus import CanBusConfig, CanConfigError, CanLink
 from drivers.gait_driver import GaitDriverConfig
 from runtime import netns
-from runtime.config import ConfigError, RobotConfig
+from runtime.config import ConfigError, RobotConfig, same_named
 from runtime.logs import StructLogger
 from sim_backend.camera_model import CameraModel
 from sim_backend.motor_stack import MotorStackConfig
@@ -52,16 +52,9 @@ def camera_model(cfg: RobotConfig) -> CameraModel:
     """``[camera]`` → the simulated camera model (intrinsics, distortion, mount)."""
     c = cfg.camera
     return CameraModel(
-        width_px=c.width_px,
-        height_px=c.height_px,
-        fx_px=c.fx_px,
-        fy_px=c.fy_px,
-        cx_px=c.cx_px,
-        cy_px=c.cy_px,
+        **same_named(c, "width_px", "height_px", "fx_px", "fy_px", "cx_px", "cy_px", "mount_height_m",
+                     "mount_roll_rad", "mount_pitch_rad"),
         dist_coeffs=c.distortion,
-        mount_height_m=c.mount_height_m,
-        mount_roll_rad=c.mount_roll_rad,
-        mount_pitch_rad=c.mount_pitch_rad,
     )
 
 
@@ -114,20 +107,10 @@ def color_table(cfg: RobotConfig) -> tuple[ColorTable, str]:
 
 def pipeline_config(cfg: RobotConfig) -> PipelineConfig:
     """``[vision]`` thresholds → vision.pipeline.PipelineConfig (same field names)."""
-    v = cfg.vision
     return PipelineConfig(
-        min_area_px=v.min_area_px,
-        ambiguity_ratio=v.ambiguity_ratio,
-        merge_fraction=v.merge_fraction,
-        edge_margin_px=v.edge_margin_px,
-        dark_luma=v.dark_luma,
-        max_roll_rad=v.max_roll_rad,
-        collinear_tol=v.collinear_tol,
-        min_relative_aspect=v.min_relative_aspect,
-        downsample=v.downsample,
-        refine=v.refine,
-        roll_formula=v.roll_formula,
-        pitch_compensation=v.pitch_compensation,
+        **same_named(cfg.vision, "min_area_px", "ambiguity_ratio", "merge_fraction", "edge_margin_px", "dark_luma",
+                     "max_roll_rad", "collinear_tol", "min_relative_aspect", "downsample", "refine", "roll_formula",
+                     "pitch_compensation"),
     )
 
 
@@ -143,11 +126,8 @@ def capture_settings(cfg: RobotConfig, source: str | None = None) -> CaptureSett
     simulated sensor noise of ``[sim_robot]``."""
     c = cfg.capture
     return CaptureSettings(
+        **same_named(c, "device", "replay_path", "rate_hz", "loop_replay"),
         source=c.source if source is None else source,
-        device=c.device,
-        replay_path=c.replay_path,
-        rate_hz=c.rate_hz,
-        loop_replay=c.loop_replay,
         width_px=cfg.camera.width_px,
         height_px=cfg.camera.height_px,
         pixel_noise_std=cfg.sim_robot.pixel_noise_std,
