@@ -41,8 +41,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
 import statistics
 import subprocess
 import sys
@@ -191,6 +189,7 @@ def measure(
     from drivers.can_bus import CanLink
     from runtime import keys, netns
     from runtime.config import default_config, load_config
+    from runtime.launch.children import stop_process
     from runtime.launch.plan import free_tcp_port, free_udp_port
     from runtime.messages import Bearings, ControllerState, GaitCommand, Goal, GoalReply, PoseEstimate, decode, encode
     from runtime.session import open_session
@@ -317,13 +316,7 @@ def measure(
         for s in subs:
             s.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub leaves undeclare() unannotated
         session.close()  # type: ignore[no-untyped-call]  # zenoh stub leaves Session.close() unannotated
-        if up.poll() is None:
-            os.kill(up.pid, signal.SIGTERM)
-            try:
-                up.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.kill(up.pid, signal.SIGKILL)
-                up.wait(timeout=5)
+        stop_process(up, 30.0)
         err.close()
         stop.set()
         sniffer.join(timeout=2)
@@ -446,14 +439,10 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(REPO))
     from runtime import netns
 
-    if not netns.vcan_available() and not netns.in_private_netns():
-        support = netns.probe_private_netns()
-        if not support.available:
-            print(f"no CAN bus for the benchmark: {support.reason}", file=sys.stderr)
-            return 2
-        forwarded = sys.argv[1:] if argv is None else argv
-        inner = netns.private_netns_argv([sys.executable, "-m", "bench.runtime_latency", *forwarded])
-        return subprocess.run(inner, cwd=REPO, env=netns.private_netns_env(), check=False).returncode
+    rc = netns.run_module_with_a_can_bus("bench.runtime_latency", sys.argv[1:] if argv is None else argv,
+                                         "bench.runtime_latency")  # fmt: skip
+    if rc is not None:
+        return rc
     rates = [float(r) for r in args.rates.split(",") if r.strip()]
     priority = 0 if args.normal_priority else DEPLOYED_PRIORITY
     pm_qos = -1 if args.no_pm_qos else DEPLOYED_CPU_LATENCY_US

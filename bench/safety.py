@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import sys
 import tempfile
@@ -206,14 +205,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from runtime import netns
 
-    if not netns.in_private_netns() and not netns.vcan_available():
-        support = netns.probe_private_netns()
-        if not support.available:
-            print(f"bench.safety: no CAN test bus: {support.reason}", file=sys.stderr)
-            return 2
-        rest = sys.argv[1:] if argv is None else argv
-        argv_full = netns.private_netns_argv([sys.executable, "-m", "bench.safety", *rest])
-        os.execvpe(argv_full[0], argv_full, netns.private_netns_env())
+    rc = netns.run_module_with_a_can_bus("bench.safety", sys.argv[1:] if argv is None else argv, "bench.safety")
+    if rc is not None:
+        return rc
     faults = ["kill", "hang"] if args.fault == "both" else [args.fault]
     with tempfile.TemporaryDirectory(prefix="rhx-safety-") as tmp:
         results = run_bench(args.trials, faults, args.deadman_timeout_s, Path(tmp), args.quiet)

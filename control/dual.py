@@ -8,6 +8,7 @@ it needs no Hessian formula and no finite differences.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -73,12 +74,16 @@ class Dual:
 
     # numpy ufuncs ----------------------------------------------------------------------------------------
     def __array_ufunc__(self, ufunc: np.ufunc, method: str, *inputs: Any, **kwargs: Any) -> Any:
-        if method != "__call__" or kwargs:
-            return NotImplemented
-        handler = _UFUNCS.get(ufunc)
-        if handler is None:
-            return NotImplemented
-        return handler(*inputs)
+        handler = plain_call_handler(_UFUNCS, ufunc, method, kwargs)
+        return NotImplemented if handler is None else handler(*inputs)
+
+
+def plain_call_handler(table: Mapping[np.ufunc, Any], ufunc: np.ufunc, method: str, kwargs: Mapping[str, Any]) -> Any:
+    """The handler in ``table`` of a plain ufunc call (``np.sin(x)``: no ``out=``, ``where=``, no ``.reduce``),
+    or None: what ``__array_ufunc__`` of a number type (Dual, Jet) dispatches on."""
+    if method != "__call__" or kwargs:
+        return None
+    return table.get(ufunc)
 
 
 def _atan2(y: Any, x: Any) -> Dual:

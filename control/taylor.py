@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from control.dual import plain_call_handler
 from control.errors import ControlError
 
 FloatArray = NDArray[np.float64]
@@ -523,12 +524,8 @@ class Jet:
 
     # numpy -----------------------------------------------------------------------------------------------
     def __array_ufunc__(self, ufunc: np.ufunc, method: str, *inputs: Any, **kwargs: Any) -> Any:
-        if method != "__call__" or kwargs:
-            return NotImplemented
-        handler = _UFUNCS.get(ufunc)
-        if handler is None:
-            return NotImplemented
-        if not all(isinstance(v, Jet) or _is_scalar(v) for v in inputs):
+        handler = plain_call_handler(_UFUNCS, ufunc, method, kwargs)
+        if handler is None or not all(isinstance(v, Jet) or _is_scalar(v) for v in inputs):
             return NotImplemented
         args = [v if isinstance(v, Jet) else float(v) for v in inputs]
         return handler(*args)

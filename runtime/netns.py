@@ -19,6 +19,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -111,6 +112,20 @@ def probe_private_netns(timeout_s: float = 10.0) -> NetnsSupport:
             " — user namespaces disabled or no CAP_SYS_ADMIN",
         )
     return NetnsSupport(True, "private network namespace available")
+
+
+def run_module_with_a_can_bus(module: str, args: Sequence[str], label: str) -> int | None:
+    """For a tool that needs a cross-process CAN bus: ``None`` when it can go on here (vcan0 exists, or this is
+    already our private namespace); otherwise ``python -m module args`` re-run inside a fresh private namespace
+    and its exit code, or 2 with a line naming what is missing when no namespace can be made."""
+    if vcan_available() or in_private_netns():
+        return None
+    support = probe_private_netns()
+    if not support.available:
+        print(f"{label}: no CAN bus: {support.reason}", file=sys.stderr)
+        return 2
+    inner = private_netns_argv([sys.executable, "-m", module, *args])
+    return subprocess.run(inner, env=private_netns_env(), check=False).returncode
 
 
 def can_test_bus_config(port: int = DEFAULT_TEST_PORT) -> CanBusConfig:

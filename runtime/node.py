@@ -10,7 +10,7 @@ A process entry point looks like::
         out = node.publisher(keys.BEARINGS)
         node.ready()                                          # sd_notify READY=1
         while node.running:
-            frame = frames.recv(timeout_s=0.5)                # None on timeout or shutdown
+            frame = frames.recv(timeout_s=0.5)                # None on timeout or shutdown (or: node.inputs)
             node.heartbeat()                                  # this loop is alive → feed the watchdog
             if frame is not None:
                 out.publish(status="ok", zeta=..., frame_seq=frame.seq, frame_stamp_ns=frame.capture_stamp_ns)
@@ -337,6 +337,15 @@ class Node:
     def wait(self, timeout_s: float) -> bool:
         """Sleep up to ``timeout_s`` unless stopped; True if still running."""
         return not self._stop.wait(timeout_s)
+
+    def inputs(self, subscription: Subscription[M], timeout_s: float) -> Iterator[M | None]:
+        """A process loop's input: each message of ``subscription`` as it is received, or None when none came
+        within ``timeout_s`` (the loop publishes "stale"); ends as soon as the node is asked to stop."""
+        while self.running:
+            message = subscription.recv(timeout_s=timeout_s)
+            if message is None and not self.running:
+                return
+            yield message
 
     def ticks(self, rate_hz: float) -> Iterator[int]:
         """Yield 0, 1, 2, ... at ``rate_hz`` without drift (a late tick is not repeated) until stopped."""

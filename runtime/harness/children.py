@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from runtime.launch.children import stop_process
+
 READY_TIMEOUT_S = 15.0
 STOP_TIMEOUT_S = 10.0
 
@@ -37,8 +39,12 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def hermetic_config_text(port: int, robot_id: str = "test", extra: str = "") -> str:
-    """A robot.toml for a hermetic network on tcp/127.0.0.1:<port> (no multicast, short leases and health)."""
+def hermetic_config_text(port: int, robot_id: str = "test", extra: str = "", *, router_listen: Sequence[str] = (),
+                         router_connect: Sequence[str] = ()) -> str:
+    """A robot.toml for a hermetic network on tcp/127.0.0.1:<port> (no multicast, short leases and health); the
+    router also listens on ``router_listen`` and connects to ``router_connect`` (endpoints)."""
+    listen = json.dumps([f"tcp/127.0.0.1:{port}", *router_listen])
+    connect = f"connect = {json.dumps(list(router_connect))}" if router_connect else ""
     return f"""
 [robot]
 id = "{robot_id}"
@@ -53,7 +59,8 @@ retry_initial_s = 0.05
 retry_max_s = 0.25
 
 [router]
-listen = ["tcp/127.0.0.1:{port}"]
+listen = {listen}
+{connect}
 
 [runtime]
 health_period_s = 0.2
@@ -160,15 +167,8 @@ class Child:
             self.proc.wait(timeout=5.0)
 
     def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> int | None:
-        """SIGTERM, then SIGKILL after ``timeout_s``; returns the exit code (None if it had to be killed)."""
-        if self.proc.poll() is None:
-            os.kill(self.proc.pid, signal.SIGTERM)
-            try:
-                return self.proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.kill()
-                return None
-        return self.proc.returncode
+        """SIGTERM, then SIGKILL after ``timeout_s``; the exit code (negative: the signal that ended it)."""
+        return stop_process(self.proc, timeout_s)
 
 
 def start_process(

@@ -25,6 +25,23 @@ STOP_TIMEOUT_S = 5.0
 LOG_TAIL_LINES = 15
 
 
+def stop_process(proc: subprocess.Popen[Any], timeout_s: float = STOP_TIMEOUT_S,
+                 kill_wait_s: float = 5.0) -> int | None:
+    """SIGTERM by PID, wait ``timeout_s``, then SIGKILL and wait ``kill_wait_s``: the exit code (negative: the
+    signal that ended it), None only if even SIGKILL left it unreaped (a process stuck in the kernel)."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=kill_wait_s)
+    return proc.returncode
+
+
 def parent_death_prefix() -> list[str]:
     """``setpriv --pdeathsig TERM --`` (util-linux) if available: the child gets SIGTERM if the launcher dies.
 
@@ -60,17 +77,7 @@ class Child:
 
     def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> int | None:
         """SIGTERM by PID, then SIGKILL after ``timeout_s``; the exit code (negative: killed by a signal)."""
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(self.proc.pid, signal.SIGKILL)
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    self.proc.wait(timeout=timeout_s)
-        return self.proc.returncode
+        return stop_process(self.proc, timeout_s, timeout_s)
 
     def tail(self, lines: int = LOG_TAIL_LINES) -> list[str]:
         return log_tail(self.log_path, lines)

@@ -38,11 +38,8 @@ def main(node: Node) -> int:
     out = node.publisher(keys.POSE)
     last: Bearings | None = None
     node.ready(f"pose: landmark rho1 {landmark.rho1:g} m, rho2 {landmark.rho2:g} m, alpha {landmark.alpha:.4g} rad")
-    while node.running:
-        bearings: Bearings | None = subscription.recv(timeout_s=max_age_s)
+    for bearings in node.inputs(subscription, max_age_s):
         if bearings is None:
-            if not node.running:
-                break
             fields = invalid(STALE_BEARINGS, last)
         else:
             last = bearings

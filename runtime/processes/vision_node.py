@@ -61,11 +61,8 @@ def main(node: Node) -> int:
     out = node.publisher(keys.BEARINGS)
     last: CameraFrame | None = None
     node.ready(f"vision: calibration from {cal_origin}")
-    while node.running:
-        frame: CameraFrame | None = frames.recv(timeout_s=max_age_s)
+    for frame in node.inputs(frames, max_age_s):
         if frame is None:
-            if not node.running:
-                break
             node.counters["stale_frame"] += 1
             out.publish(
                 status=STALE_FRAME,

@@ -43,6 +43,7 @@ import pytest
 
 from drivers.can_bus import CanBusConfig
 from runtime import keys, netns, security
+from runtime.harness.children import hermetic_config_text
 from runtime.harness.graph import (
     GOAL,
     ROBOT,
@@ -175,23 +176,8 @@ def link_tls(certs: Path, identity: str, plain: Sequence[str]) -> list[str]:
 def ground_config(path: Path, port: int, sock: str) -> Path:
     """robot.toml of the ground station: its router links to the robot's (over mTLS: :func:`link_tls`, given
     to the router only); its tools are plain clients of it."""
-    path.write_text(f"""
-[robot]
-id = "{ROBOT}"
-
-[zenoh]
-mode = "client"
-connect = ["tcp/127.0.0.1:{port}"]
-multicast_scouting = false
-lease_s = 1.0
-connect_timeout_s = 10.0
-retry_initial_s = 0.05
-retry_max_s = 0.25
-
-[router]
-listen = ["tcp/127.0.0.1:{port}", "unixsock-stream/{sock}"]
-connect = ["tls/{ONBOARD_IP}:{LINK_PORT}"]
-""")
+    path.write_text(hermetic_config_text(port, ROBOT, router_listen=[f"unixsock-stream/{sock}"],
+                                         router_connect=[f"tls/{ONBOARD_IP}:{LINK_PORT}"]))  # fmt: skip
     return path
 
 

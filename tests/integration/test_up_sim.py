@@ -38,6 +38,7 @@ from drivers import gait_protocol as gp
 from runtime import keys, netns
 from runtime.config import default_config
 from runtime.harness.graph import observer_config
+from runtime.launch.children import stop_process
 from runtime.messages import MessageError, decode_any
 from tests.fixtures.can_bus import BusSniffer, free_udp_port
 from tests.fixtures.zenoh_net import free_port
@@ -70,8 +71,12 @@ front of the landmark, beyond the range barrier ζ₁ − ζ₃ = ζ_d (walk tow
 ALL_STARTS = STARTS + [s for s, _ in SEARCH_STARTS]
 PARALLEL = 1 if netns.vcan_available() else 3
 """Graphs at a time: each udp_multicast run has a bus of its own (a free port); runs on vcan0 would share it."""
-RUN_DURATION_S = 60.0  # up's own bound from the goal being set
-RUN_TIMEOUT_S = 150.0  # ours, for the whole process (start-up and stop included)
+RUN_DURATION_S = 150.0
+"""up's own bound from the goal being set. A run ends when the goal is reached (20–40 s on an idle machine); the
+bound is generous because PARALLEL graphs share two cores: on a busy machine frames arrive late, the supervisor
+holds (stands still) while its pose is stale, and a run that reaches its goal takes longer (observed: 40 of 60 s
+in hold with two other test processes running). The tests assert where and how the robot ended, not how fast."""
+RUN_TIMEOUT_S = RUN_DURATION_S + 90.0  # ours, for the whole process (start-up and stop included)
 POSITION_TOL_M = 0.10
 HEADING_TOL_RAD = 0.15
 FINAL_POSITION_M = 0.025
@@ -110,13 +115,7 @@ def wait_for_event(path: Path, proc: subprocess.Popen[bytes], event: str, timeou
 
 
 def stop_by_pid(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
+    stop_process(proc, 20.0)
 
 
 def pid_alive(pid: int) -> bool:

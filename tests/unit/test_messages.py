@@ -17,11 +17,9 @@ from runtime.messages import (
     Bearings,
     CameraFrame,
     ControllerState,
-    DriverStatus,
     GaitCommand,
     Goal,
     GoalReply,
-    Health,
     Message,
     MessageError,
     PoseEstimate,
@@ -35,35 +33,9 @@ from runtime.messages import (
     tag_of,
     to_jsonable,
 )
+from tests.fixtures.message_samples import SAMPLES, H
 
 REPO = Path(__file__).resolve().parents[2]
-H = {"source": "test", "seq": 3, "stamp_ns": 1_000_000_000, "epoch_ns": 5}
-
-SAMPLES: list[Message] = [
-    CameraFrame(**H, width=4, height=2, capture_stamp_ns=999, data=bytes(range(24))),
-    Bearings(**H, status="OK", zeta=(2.0, 1.57, 1.1), roll_rad=0.01,
-             centroids_px=((100.0, 240.0), (320.0, 241.0), (540.0, 239.5)), frame_seq=7, frame_stamp_ns=999),
-    Bearings(**H, status="not_found", frame_seq=8, frame_stamp_ns=999),
-    PoseEstimate(**H, valid=True, status="OK", x_m=0.1, y_m=-1.2, theta_rad=0.05, bearings_seq=7,
-                 bearings_stamp_ns=998, frame_stamp_ns=997),
-    PoseEstimate(**H, valid=False, status="stale_bearings", bearings_seq=7, bearings_stamp_ns=998,
-                 frame_stamp_ns=997),
-    ControllerState(**H, mode="f2", phi=0.42, xi=0.3, sigma=-1.0, u_forward_mps=0.1, u_turn_radps=-0.2,
-                    goal=(0.0, -1.6, 0.0), zeta_goal=(2.0, 1.57, 1.1), switches=2, pose_seq=4,
-                    frame_stamp_ns=997),
-    GaitCommand(**H, speed_level=-2, forward_mps=-0.2, turn_radps=0.3, frame_stamp_ns=997),
-    GaitCommand(**H, speed_level=0, forward_mps=0.0, turn_radps=0.0, stop=True),
-    DriverStatus(**H, state="deadman", faults=("NO_HEARTBEAT",), last_command_seq=41, last_sent_forward_mps=0.0,
-                 last_sent_turn_radps=0.0, last_sent_stop=True, command_age_s=0.12, heartbeat_age_s=None,
-                 counters={"frames_sent": 100, "stops_sent": 3}),
-    SimTruth(**H, x_m=0.4, y_m=-2.4, theta_rad=0.15, pitch_rad=0.02, forward_mps=0.1, turn_radps=0.0,
-             visible=(True, True, False), sim_time_s=12.5),
-    Health(**H, process="vision", state="running", healthy=True, status="OK", counters={"a.accepted": 4},
-           last_error=None, uptime_s=3.2, loop_age_s=0.01),
-    Goal(**H, kind="pose", pose=(0.0, -1.6, 0.0)),
-    Goal(**H, kind="snapshot"),
-    GoalReply(**H, accepted=False, reason="no fresh bearings"),
-]
 
 
 def _raw(message: Message, **changes: object) -> bytes:

@@ -28,14 +28,9 @@ from runtime.config import config_to_dict, default_config
 from runtime.messages import (
     MESSAGE_TYPES,
     SCHEMA_VERSION,
-    Bearings,
     CameraFrame,
     ControllerState,
-    DriverStatus,
     GaitCommand,
-    Goal,
-    GoalReply,
-    Health,
     Message,
     MessageError,
     PoseEstimate,
@@ -58,10 +53,10 @@ from runtime.recording import (
     read_recording,
     schema_bytes,
 )
+from tests.fixtures.message_samples import H, keyed_samples
 
 REPO = Path(__file__).resolve().parents[2]
 ROBOT = "rhex1"
-H = {"source": "test", "seq": 3, "stamp_ns": 1_000_000_000, "epoch_ns": 5}
 FRAME_KEY = keys.CAMERA_FRAME.key(ROBOT)
 
 
@@ -75,115 +70,8 @@ def _frame(seq: int, stamp_ns: int = 2_000_000_000) -> CameraFrame:
     )
 
 
-# One valid instance (two for types with alternatives) of every message type, each with the key it travels on.
-SAMPLES: list[tuple[str, Message]] = [
-    (FRAME_KEY, CameraFrame(**H, width=4, height=2, capture_stamp_ns=999, data=bytes(range(24)))),
-    (
-        keys.BEARINGS.key(ROBOT),
-        Bearings(
-            **H,
-            status="OK",
-            zeta=(2.0, 1.57, 1.1),
-            roll_rad=0.01,
-            seen_zeta=(2.0, 1.57, 1.1),
-            centroids_px=((100.0, 240.0), (320.0, 241.0), (540.0, 239.5)),
-            frame_seq=7,
-            frame_stamp_ns=999,
-        ),
-    ),
-    (
-        keys.BEARINGS.key(ROBOT),
-        Bearings(**H, status="MISSING_BEACON", seen_zeta=(2.0, None, 1.1), frame_seq=8, frame_stamp_ns=999),
-    ),
-    (
-        keys.POSE.key(ROBOT),
-        PoseEstimate(
-            **H,
-            valid=True,
-            status="OK",
-            x_m=0.1,
-            y_m=-1.2,
-            theta_rad=0.05,
-            bearings_seq=7,
-            bearings_stamp_ns=998,
-            frame_stamp_ns=997,
-        ),
-    ),
-    (
-        keys.POSE.key(ROBOT),
-        PoseEstimate(
-            **H, valid=False, status="stale_bearings", bearings_seq=7, bearings_stamp_ns=998, frame_stamp_ns=997
-        ),
-    ),
-    (
-        keys.CONTROL_STATE.key(ROBOT),
-        ControllerState(
-            **H,
-            mode="f2",
-            reason="converging",
-            situation="TOO_FAR",
-            never_seen=(3,),
-            search_s=1.5,
-            tried=("TOO_FAR",),
-            phi=0.42,
-            xi=0.3,
-            sigma=-1.0,
-            u_forward_mps=0.1,
-            u_turn_radps=-0.2,
-            goal=(0.0, -1.6, 0.0),
-            zeta_goal=(2.0, 1.57, 1.1),
-            switches=2,
-            pose_seq=4,
-            frame_stamp_ns=997,
-        ),
-    ),
-    (
-        keys.GAIT_COMMAND.key(ROBOT),
-        GaitCommand(**H, speed_level=-2, forward_mps=-0.2, turn_radps=0.3, frame_stamp_ns=997),
-    ),
-    (keys.GAIT_COMMAND.key(ROBOT), GaitCommand(**H, speed_level=0, forward_mps=0.0, turn_radps=0.0, stop=True)),
-    (
-        keys.DRIVER_STATUS.key(ROBOT),
-        DriverStatus(
-            **H,
-            state="deadman",
-            faults=("NO_HEARTBEAT",),
-            last_command_seq=41,
-            command_age_s=0.12,
-            heartbeat_age_s=None,
-            counters={"frames_sent": 100, "stops_sent": 3},
-        ),
-    ),
-    (
-        keys.SIM_TRUTH.key(ROBOT),
-        SimTruth(
-            **H,
-            x_m=0.4,
-            y_m=-2.4,
-            theta_rad=0.15,
-            pitch_rad=0.02,
-            forward_mps=0.1,
-            visible=(True, True, False),
-            sim_time_s=12.5,
-        ),
-    ),
-    (
-        keys.HEALTH.key(ROBOT, "vision"),
-        Health(
-            **H,
-            process="vision",
-            state="running",
-            healthy=True,
-            status="OK",
-            counters={"a.accepted": 4},
-            uptime_s=3.2,
-            loop_age_s=0.01,
-        ),
-    ),
-    (keys.GOAL.key(ROBOT), Goal(**H, kind="pose", pose=(0.0, -1.6, 0.0))),
-    (keys.GOAL.key(ROBOT), Goal(**H, kind="snapshot")),
-    (keys.GOAL.key(ROBOT), GoalReply(**H, accepted=True, pose=(0.0, -1.6, 0.0), zeta_goal=(2.0, 1.57, 1.1))),
-]
+# One valid instance (more for types with alternatives) of every message type, each with the key it travels on.
+SAMPLES: list[tuple[str, Message]] = keyed_samples(ROBOT)
 
 
 def _prov(**kwargs: Any) -> dict[str, Any]:
