@@ -32,9 +32,10 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -55,6 +56,7 @@ Margins = Callable[[FloatArray], FloatArray]  # poses (N, 3) -> (N, m), all > 0 
 OBJECTIVES = ("planar", "metric")
 _CHUNK = 1 << 20  # poses per call of the visibility predicate
 _TINY = 1e-12  # edge weight standing for zero (a sparse graph drops explicit zeros)
+SOLVE_CACHE_SIZE = 1024  # solved paths kept per field (a path is a few kB)
 
 
 class NoPathError(ControlError):
@@ -306,7 +308,11 @@ class ShortestPathField:
         if not bool(self._inside(self.goal[None, :])[0]):
             raise ControlError(f"goal {self.goal.tolist()} lies outside the visibility set Q")
         self._build()
-        self._solve = lru_cache(maxsize=1024)(self._solve_uncached)
+        # the solved paths, most recent last; a plain dict owned by the field (a per-instance functools.lru_cache
+        # of a bound method is a reference cycle: an evicted plan's ~45 MiB of lattice would then wait for the
+        # cyclic collector, and a supervisor grew by a plan a goal — docs/results/soak)
+        self._solved: OrderedDict[tuple[float, float, float], ShortestPath] = OrderedDict()
+        self._solved_lock = threading.Lock()
 
     # ------------------------------------------------------------------------------------------------------
     # construction
@@ -347,7 +353,7 @@ class ShortestPathField:
         self.goal_ij = (-i_lo, -j_lo)
         feasible = self._feasible_mask(n)
         self.feasible = feasible
-        ids = np.full(feasible.shape, -1, dtype=np.int64)
+        ids = np.full(feasible.shape, -1, dtype=np.int32)
         ids[feasible] = np.arange(int(feasible.sum()))
         self.ids = ids
         self.node_k, self.node_i, self.node_j = (a.astype(np.int64) for a in np.nonzero(feasible))
@@ -691,7 +697,21 @@ class ShortestPathField:
             raise ControlError(f"start must be one pose (3,), got shape {np.shape(start)}")
         s = q[0].copy()
         s[2] = float(wrap_angle(s[2]))
-        return self._solve(tuple(float(v) for v in s))
+        return self._solve((float(s[0]), float(s[1]), float(s[2])))
+
+    def _solve(self, key: tuple[float, float, float]) -> ShortestPath:
+        """:meth:`_solve_uncached` with the last SOLVE_CACHE_SIZE answers kept (a NoPathError is not kept)."""
+        with self._solved_lock:
+            hit = self._solved.get(key)
+            if hit is not None:
+                self._solved.move_to_end(key)
+                return hit
+        path = self._solve_uncached(key)
+        with self._solved_lock:
+            self._solved[key] = path
+            if len(self._solved) > SOLVE_CACHE_SIZE:
+                self._solved.popitem(last=False)
+        return path
 
     def length(self, start: ArrayLike) -> PathLength:
         """Lengths of the shortest visible path from ``start`` (see :class:`PathLength`)."""

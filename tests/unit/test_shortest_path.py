@@ -5,8 +5,10 @@ Fast tests use coarse lattices (Δ = 5 cm, K = 5); the refinement study is marke
 
 from __future__ import annotations
 
+import gc
 import json
 import math
+import weakref
 
 import numpy as np
 import pytest
@@ -252,3 +254,19 @@ def test_point_landmark_spiral_beaten_by_a_visible_path() -> None:
     sol = f.solve(start)
     assert vis(sol.poses).all()
     assert sol.length.planar_m < 0.99 * (r1 - r2) / math.cos(h)
+
+
+def test_a_dropped_field_is_freed_at_once_not_by_the_cyclic_collector(nav: ThreeBeaconNavigation) -> None:
+    """A field holds tens of MiB; the supervisor keeps a few (control.goal) and drops the rest. Freed only by
+    reference counting, never waiting for the cyclic collector (a per-instance lru_cache was a cycle: the
+    deployed supervisor grew by a plan a goal, docs/results/soak)."""
+    f = ShortestPathField.for_navigation(nav, LatticeSpec(resolution_m=0.1, heading_radius=3))
+    start = np.array([0.0, -2.4, 0.0])  # straight in front of the goal
+    assert f.solve(start) is f.solve(start)  # the solved paths are kept ...
+    ref = weakref.ref(f)
+    gc.disable()
+    try:
+        del f
+        assert ref() is None  # ... and go with the field
+    finally:
+        gc.enable()
