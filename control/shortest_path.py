@@ -670,7 +670,7 @@ class ShortestPathField:
         keep = (gi >= 0) & (gi < self.nx) & (gj >= 0) & (gj < self.ny) & (np.hypot(gi - ci, gj - cj) <= r + 1e-9)
         gi, gj = gi[keep], gj[keep]
         ids = self.ids[:, gi, gj].ravel()
-        return ids[ids >= 0]
+        return ids[ids >= 0].astype(np.int64)
 
     def _goal_connectors(self) -> tuple[IntArray, dict[str, FloatArray]]:
         nodes = self._near_nodes(self.goal[0], self.goal[1])
