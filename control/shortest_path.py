@@ -159,6 +159,18 @@ def _ratio(a: float, b: float) -> float:
 
 
 @dataclass(frozen=True)
+class _Route:
+    """A solved path and the lengths that come with it (:meth:`ShortestPathField.solve` adds the rest)."""
+
+    poses: FloatArray
+    planar: float
+    metric: float
+    rotation: float
+    lattice_planar: float
+    lattice_metric: float
+
+
+@dataclass(frozen=True)
 class ShortestPath:
     """A path (poses (N, 3), θ unwrapped, from the start to the goal) and its lengths."""
 
@@ -311,7 +323,7 @@ class ShortestPathField:
         # the solved paths, most recent last; a plain dict owned by the field (a per-instance functools.lru_cache
         # of a bound method is a reference cycle: an evicted plan's ~45 MiB of lattice would then wait for the
         # cyclic collector, and a supervisor grew by a plan a goal — docs/results/soak)
-        self._solved: OrderedDict[tuple[float, float, float], ShortestPath] = OrderedDict()
+        self._solved: OrderedDict[tuple[float, float, float], _Route] = OrderedDict()
         self._solved_lock = threading.Lock()
 
     # ------------------------------------------------------------------------------------------------------
@@ -692,36 +704,55 @@ class ShortestPathField:
 
     def solve(self, start: ArrayLike) -> ShortestPath:
         """The shortest visible path from ``start`` (x, y, θ) to the goal; raises :class:`NoPathError` saying why."""
+        key = self._key(start)
+        route = self._route(key)
+        start_a = np.array(key)
+        dxy = self.goal[:2] - start_a[:2]
+        dth = float(wrap_angle(self.goal[2] - start_a[2]))
+        length = PathLength(
+            planar_m=route.planar,
+            metric=route.metric,
+            rotation_rad=route.rotation,
+            straight_m=float(np.hypot(*dxy)),
+            straight_metric=float(math.sqrt(dxy[0] ** 2 + dxy[1] ** 2 + dth**2)),
+            lattice_planar_m=route.lattice_planar,
+            lattice_metric=route.lattice_metric,
+            planar_infimum_m=min(self._relaxed_value(start_a), route.planar),
+        )
+        return ShortestPath(route.poses, length, self.spec.objective)
+
+    def _key(self, start: ArrayLike) -> tuple[float, float, float]:
         q, single = as_poses(start, "start")
         if not single:
             raise ControlError(f"start must be one pose (3,), got shape {np.shape(start)}")
-        s = q[0].copy()
-        s[2] = float(wrap_angle(s[2]))
-        return self._solve((float(s[0]), float(s[1]), float(s[2])))
+        return float(q[0, 0]), float(q[0, 1]), float(wrap_angle(q[0, 2]))
 
-    def _solve(self, key: tuple[float, float, float]) -> ShortestPath:
-        """:meth:`_solve_uncached` with the last SOLVE_CACHE_SIZE answers kept (a NoPathError is not kept)."""
+    def _route(self, key: tuple[float, float, float]) -> _Route:
+        """:meth:`_route_uncached` with the last SOLVE_CACHE_SIZE answers kept (a NoPathError is not kept)."""
         with self._solved_lock:
             hit = self._solved.get(key)
             if hit is not None:
                 self._solved.move_to_end(key)
                 return hit
-        path = self._solve_uncached(key)
+        route = self._route_uncached(key)
         with self._solved_lock:
-            self._solved[key] = path
+            self._solved[key] = route
             if len(self._solved) > SOLVE_CACHE_SIZE:
                 self._solved.popitem(last=False)
-        return path
+        return route
 
     def length(self, start: ArrayLike) -> PathLength:
         """Lengths of the shortest visible path from ``start`` (see :class:`PathLength`)."""
         return self.solve(start).length
 
     def path(self, start: ArrayLike) -> FloatArray:
-        """Poses (N, 3) of the shortest visible path from ``start`` to the goal (θ unwrapped, densely sampled)."""
-        return self.solve(start).poses.copy()
+        """Poses (N, 3) of the shortest visible path from ``start`` to the goal (θ unwrapped, densely sampled).
 
-    def _solve_uncached(self, start_t: tuple[float, float, float]) -> ShortestPath:
+        What the supervisor asks at each plan: the path without its lengths (the planar infimum of
+        :meth:`solve` costs as much again)."""
+        return self._route(self._key(start)).poses.copy()
+
+    def _route_uncached(self, start_t: tuple[float, float, float]) -> _Route:
         start = np.array(start_t)
         if not bool(self._inside(start[None, :])[0]):
             raise NoPathError(f"start {np.round(start, 4).tolist()} lies outside the visibility set Q")
@@ -778,19 +809,7 @@ class ShortestPathField:
                 d = np.diff(poses, axis=0)
                 rotation = float(np.abs(d[:, 2]).sum())
                 metric = float(np.linalg.norm(d, axis=1).sum())
-        dxy = self.goal[:2] - start[:2]
-        dth = float(wrap_angle(self.goal[2] - start[2]))
-        length = PathLength(
-            planar_m=planar,
-            metric=metric,
-            rotation_rad=rotation,
-            straight_m=float(np.hypot(*dxy)),
-            straight_metric=float(math.sqrt(dxy[0] ** 2 + dxy[1] ** 2 + dth**2)),
-            lattice_planar_m=float(lattice_planar),
-            lattice_metric=float(lattice_metric),
-            planar_infimum_m=min(self._relaxed_value(start), planar),
-        )
-        return ShortestPath(poses, length, self.spec.objective)
+        return _Route(poses, planar, metric, rotation, float(lattice_planar), float(lattice_metric))
 
     def _lattice_pieces(self, node: int) -> list[_Piece]:
         """The primitives from a node along the predecessors to the goal, and the goal connector."""

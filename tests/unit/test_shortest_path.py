@@ -262,7 +262,7 @@ def test_a_dropped_field_is_freed_at_once_not_by_the_cyclic_collector(nav: Three
     deployed supervisor grew by a plan a goal, docs/results/soak)."""
     f = ShortestPathField.for_navigation(nav, LatticeSpec(resolution_m=0.1, heading_radius=3))
     start = np.array([0.0, -2.4, 0.0])  # straight in front of the goal
-    assert f.solve(start) is f.solve(start)  # the solved paths are kept ...
+    assert np.array_equal(f.path(start), f.solve(start).poses)  # a solved path is kept ...
     ref = weakref.ref(f)
     gc.disable()
     try:
