@@ -72,6 +72,16 @@ def wait_matched(entity: zenoh.Publisher | zenoh.Querier, timeout_s: float, what
         listener.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub leaves undeclare() unannotated
 
 
+def wait_queryable(session: zenoh.Session, key_expr: str, timeout_s: float, what: str | None = None) -> None:
+    """Return once ``session`` knows a queryable on ``key_expr`` (a querier declared only to learn it), or raise
+    TimeoutError naming the key (and ``what``) after ``timeout_s``."""
+    querier = session.declare_querier(key_expr)
+    try:
+        wait_matched(querier, timeout_s, what)
+    finally:
+        querier.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub leaves undeclare() unannotated
+
+
 class Publisher(Generic[M]):
     """Publishes one stream's messages, filling the header (source, epoch, seq, stamp) and validating first.
 

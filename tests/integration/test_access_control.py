@@ -28,7 +28,7 @@ from runtime import keys, security
 from runtime.config import RobotConfig, load_config
 from runtime.messages import ControllerState, GaitCommand, Goal, GoalReply, encode
 from runtime.node import Node, SessionError
-from runtime.pubsub import wait_matched
+from runtime.pubsub import wait_matched, wait_queryable
 from tests.fixtures.zenoh_net import REPO, Child, NotifySocket, free_port, test_config_text, wait_until
 
 pytestmark = pytest.mark.integration
@@ -260,11 +260,7 @@ def test_only_an_operator_may_set_the_goal(net: SecureNet, nodes: Callable[..., 
 
     supervisor.serve(keys.GOAL, handle)
     operator = nodes("goal", net.config("goal"), liveliness=False, health=False)  # CN "operator"
-    querier = operator.session.declare_querier(keys.GOAL.key(ROBOT))  # only to learn when the queryable is known
-    try:
-        wait_matched(querier, 5.0, "the supervisor's goal queryable, seen by the operator")
-    finally:
-        querier.undeclare()
+    wait_queryable(operator.session, keys.GOAL.key(ROBOT), 5.0, "the supervisor's goal queryable, seen by the operator")
     request = operator.make(Goal, kind="pose", pose=(0.0, -1.0, 0.0))
     replies = operator.query(keys.GOAL, request, timeout_s=2.0)
     assert replies, "no reply from the supervisor's goal queryable"

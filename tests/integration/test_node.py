@@ -33,7 +33,7 @@ from runtime.messages import (
     encode,
 )
 from runtime.node import EXIT_CONFIG, EXIT_NO_ROUTER, EXIT_OK, Node, NodeError
-from runtime.pubsub import wait_matched
+from runtime.pubsub import wait_matched, wait_queryable
 from tests.fixtures.zenoh_net import (  # noqa: F401  (fixtures)
     Child,
     client_session,
@@ -160,11 +160,7 @@ def test_goal_queryable_round_trip_and_bad_request(router, node_config, client_s
             return sup.make(GoalReply, accepted=True, pose=goal.pose, zeta_goal=(2.0, 1.57, 1.1))
 
         sup.serve(keys.GOAL, on_goal)
-        querier = op.session.declare_querier(keys.GOAL.key("test"))  # only to learn when the queryable is known
-        try:
-            wait_matched(querier, 5.0, "the supervisor's goal queryable")
-        finally:
-            querier.undeclare()
+        wait_queryable(op.session, keys.GOAL.key("test"), 5.0, "the supervisor's goal queryable")
         request = op.make(Goal, kind="pose", pose=(0.0, -1.6, 0.0))
         replies = op.query(keys.GOAL, request, timeout_s=2.0)
         assert len(replies) == 1 and isinstance(replies[0], GoalReply)

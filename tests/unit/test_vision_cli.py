@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import cv2
@@ -161,21 +162,26 @@ def test_landmark_files(tmp_path: Path) -> None:
     p.write_text("[landmark]\nrho1_m = 0.4\nrho2_m = 0.6\nalpha_rad = 1.2\n")
     assert load_landmark(p) == Landmark(0.4, 0.6, 1.2)
     assert load_landmark("0.5,0.5,1.5707963267948966") == LINEAR_LANDMARK
-    p.write_text("rho1_m = 0.4\nalpha_rad = 1.2\n")
-    with pytest.raises(LandmarkFileError, match=r"lm\.toml: missing field 'rho2_m'"):
+
+
+@pytest.mark.parametrize(
+    ("text", "error"),
+    [
+        ("rho1_m = 0.4\nalpha_rad = 1.2\n", "missing field 'rho2_m'"),
+        ("rho1_m = 0.4\nrho2_m = 'far'\nalpha_rad = 1.2\n", "field 'rho2_m' must be a number"),
+        ("rho1_m = inf\nrho2_m = 0.5\nalpha_rad = 1.2\n", "field 'rho1_m' must be finite"),
+        ("rho1_m = -0.4\nrho2_m = 0.5\nalpha_rad = 1.2\n", "field 'rho1_m' must be > 0"),
+        ("rho1_m = [", "not a readable TOML"),
+    ],
+)
+def test_a_bad_landmark_file_is_named_with_the_problem(tmp_path: Path, text: str, error: str) -> None:
+    p = tmp_path / "lm.toml"
+    p.write_text(text)
+    with pytest.raises(LandmarkFileError, match=rf"lm\.toml: {re.escape(error)}"):
         load_landmark(p)
-    p.write_text("rho1_m = 0.4\nrho2_m = 'far'\nalpha_rad = 1.2\n")
-    with pytest.raises(LandmarkFileError, match=r"lm\.toml: field 'rho2_m' must be a number"):
-        load_landmark(p)
-    p.write_text("rho1_m = inf\nrho2_m = 0.5\nalpha_rad = 1.2\n")
-    with pytest.raises(LandmarkFileError, match=r"lm\.toml: field 'rho1_m' must be finite"):
-        load_landmark(p)
-    p.write_text("rho1_m = -0.4\nrho2_m = 0.5\nalpha_rad = 1.2\n")
-    with pytest.raises(LandmarkFileError, match=r"lm\.toml: field 'rho1_m' must be > 0"):
-        load_landmark(p)
-    p.write_text("rho1_m = [")
-    with pytest.raises(LandmarkFileError, match=r"lm\.toml: not a readable TOML"):
-        load_landmark(p)
+
+
+def test_a_missing_or_malformed_landmark_argument_is_named(tmp_path: Path) -> None:
     with pytest.raises(LandmarkFileError, match="neither an existing TOML file"):
         load_landmark(tmp_path / "nope.toml")
     with pytest.raises(LandmarkFileError, match="three numbers"):
