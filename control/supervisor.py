@@ -145,9 +145,11 @@ class SupervisorParams:
     # shortest visible path from where Q is entered; the navigation function stays the safety certificate:
     # the steering is clamped to the headings that keep the beacons in Q, and a command whose bearings
     # ``track_horizon_s`` ahead would leave Q, a robot off the path, or a stalled segment → f̂₂ takes over
-    # (TRACK → F2), planning again at most ``track_max_plans`` times per goal, ``track_replan_s`` apart.
+    # (TRACK → F2), planning again at most ``track_max_plans`` times per goal, ``track_replan_s`` apart (a query
+    # that finds no path is retried and does not count).
     track: pt.TrackParams = field(default_factory=pt.TrackParams)
     track_horizon_s: float = 0.15  # about the legs' lag and one control period: the next step checks again
+    track_view_margin_rad: float = 0.01  # walking, turn so the bearings that far ahead stay this far inside Q
     track_max_plans: int = 3
     track_replan_s: float = 2.0
     track_max_segments: int = 120  # a path of more rotate/walk pieces (cusps near the landmark) is left to f̂₂
@@ -163,7 +165,7 @@ class SupervisorParams:
         if not self.emergency_turn_radps > 0:
             raise ControlError(f"emergency_turn_radps must be > 0, got {self.emergency_turn_radps}")
         check_numbers(self, nonnegative=("edge_slow_rad", "edge_guard_rad", "actuation_lag_s", "settle_dwell_s",
-                                         "search_margin_rad"), error=ControlError)  # fmt: skip
+                                         "search_margin_rad", "track_view_margin_rad"), error=ControlError)  # fmt: skip
         if not 0 < self.pose_filter_gain <= 1:
             raise ControlError(f"pose_filter_gain must lie in (0, 1], got {self.pose_filter_gain}")
         if not self.pose_filter_max_gap_s > 0:
@@ -601,7 +603,11 @@ class Supervisor:
             and t - m.track_last_plan_s >= p.track_replan_s
         ):
             path = self.planner(qc)
-            self._m = m = replace(m, track_plans=m.track_plans + 1, track_last_plan_s=t)
+            # a query that found no path (from outside the planner's shrunk Q, at its edge, where a fallback
+            # leaves the robot) does not use up the goal's plans: f̂₂ walks inwards and the next query, after
+            # track_replan_s, usually finds one
+            plans = m.track_plans + (path is not None)
+            self._m = m = replace(m, track_plans=plans, track_last_plan_s=t)
             plan = pt.plan(path, p.track) if path is not None and len(path) >= 2 else None
             if plan is not None and 0 < len(plan.segments) <= p.track_max_segments:
                 self._go(State.TRACK, t, track_plan=plan)
@@ -619,6 +625,8 @@ class Supervisor:
             self._go(State.F1, t, track_plan=None)  # the path's end: f₁ and the fine approach finish
             return None
         if status is pt.Status.TRACKING:
+            if measured is not None and view is not None:
+                w = self._keep_in_view(qc, measured, view, v, w)
             ahead = predict_pose(qc, [(0.0, v, w)], 0.0, p.track_horizon_s)
             if measured is not None and view is not None:
                 change = camera_map(np.asarray(ahead), view.landmark) - camera_map(np.asarray(qc), view.landmark)
@@ -632,6 +640,27 @@ class Supervisor:
         self._go(State.F2, t, track_plan=None, sigma_sign=0.0, flips=0)  # the certificate: f̂₂ takes over
         self._m = replace(self._m, track_last_plan_s=t, track_note=why)
         return None
+
+    def _keep_in_view(self, qc: tuple[float, float, float], measured: np.ndarray, view: ViewGeometry, v: float,
+                      w: float) -> float:
+        """The walk's turn rate, changed as little as needed so that the bearings predicted ``track_horizon_s``
+        ahead stay ``track_view_margin_rad`` inside Q's field-of-view limits: the walk's own motion sweeps the
+        bearings (a beacon beside the path drifts towards the image's edge), and turning while walking keeps
+        it in (a rotation by Δ moves every bearing to ζ − Δ) where stopping would hand the robot to f̂₂. Only
+        within the tracker's turn rate; what cannot be kept in is left to the check that follows."""
+        p = self.params
+        if v == 0.0:
+            return w
+        h = p.track_horizon_s
+        change = camera_map(np.asarray(predict_pose(qc, [(0.0, v, 0.0)], 0.0, h)), view.landmark) - camera_map(
+            np.asarray(qc), view.landmark
+        )
+        zeta = np.asarray(measured, dtype=float) + np.asarray(change, dtype=float).reshape(3)
+        lo, hi = heading_window((float(zeta[0]), float(zeta[1]), float(zeta[2])),
+                                replace(view, margin_rad=p.track_view_margin_rad))  # fmt: skip
+        cap = p.track.turn_radps
+        w_lo, w_hi = max(lo / h, -cap), min(hi / h, cap)
+        return w if w_lo > w_hi else float(np.clip(w, w_lo, w_hi))
 
     def _rough_pose(self, obs: Observation, view: ViewGeometry) -> tuple[float, float, float] | None:
         """A pose from the per-beacon bearings when vision gave no pose (e.g. MERGED: seen so obliquely that the
