@@ -80,3 +80,44 @@ def test_a_command_whose_bearings_would_leave_q_falls_back_to_f2() -> None:
         q = q + DT * np.array([-math.sin(q[2]) * d.forward_mps, math.cos(q[2]) * d.forward_mps, d.turn_radps])
         assert plan.nav.inside(q[None, :])[0], "the certificate let the pose leave Q"
     assert d.state == State.F2 and "fell back" in d.reason, reasons[-3:]
+
+
+def test_walking_beside_the_edge_it_turns_to_keep_the_beacons_in_view() -> None:
+    """Beacon 3 0.005 rad inside Q's right limit; walking straight on would take it out within the check's
+    horizon (−0.009 rad in 0.15 s). The tracker turns right while walking instead of handing over to f̂₂."""
+    plan = plan_goal(SETTINGS, pose=GOAL)
+    th = -0.02 + (camera_map(np.array([-0.6, -2.0, -0.02]), LINEAR_LANDMARK)[2] - plan.nav.zeta_min - 0.005)
+    q0 = np.array([-0.6, -2.0, th])
+    z = camera_map(q0, LINEAR_LANDMARK)
+    assert z[2] - plan.nav.zeta_min == pytest.approx(0.005, abs=1e-4)
+    straight = np.array([q0, q0 + np.array([-math.sin(th), math.cos(th), 0.0])])  # one walk along the heading, 1 m
+    sup = Supervisor(None, None, PARAMS)
+    sup.set_goal(plan.nav, plan.sigma, 0.0, lambda q: straight)
+    d = sup.step(Observation(0.0, tuple(q0), True, True, float(np.mean(z)), seen=tuple(float(v) for v in z)))  # type: ignore[arg-type]
+    assert d.state == State.TRACK and d.forward_mps > 0, d.reason
+    h, margin = PARAMS.track_horizon_s, PARAMS.track_view_margin_rad
+    assert d.turn_radps < 0  # right: a rotation by Δ moves every bearing to ζ − Δ
+    ahead = q0 + h * np.array([-math.sin(th) * d.forward_mps, math.cos(th) * d.forward_mps, 0.0])
+    assert camera_map(ahead, LINEAR_LANDMARK)[2] - h * d.turn_radps >= plan.nav.zeta_min + margin - 1e-3
+
+
+def test_a_query_that_finds_no_path_does_not_use_up_the_goals_plans() -> None:
+    """At the edge of the planner's shrunk Q a query finds no path; it is asked again track_replan_s later, and
+    the goal's one plan (track_max_plans = 1) is still there for the query that finds one."""
+    plan = plan_goal(SETTINGS, pose=GOAL)
+    asked: list[float] = []
+
+    def planner(q: tuple[float, float, float]) -> np.ndarray | None:
+        asked.append(q[0])
+        return None if len(asked) < 3 else plan.path_from(q)
+
+    params = replace(PARAMS, track_max_plans=1)
+    sup = Supervisor(None, None, params)
+    sup.set_goal(plan.nav, plan.sigma, 0.0, planner)
+    q = (0.5, -2.5, 0.2)
+    z = camera_map(np.asarray(q), LINEAR_LANDMARK)
+    states = []
+    for k in range(int(3 * params.track_replan_s / DT) + 2):
+        d = sup.step(Observation(k * DT, q, True, True, 1.5, seen=tuple(float(v) for v in z)))  # type: ignore[arg-type]
+        states.append(d.state)  # the robot is held in place: only the planning is under test
+    assert len(asked) == 3 and states[-1] == State.TRACK, (asked, states[-5:])
