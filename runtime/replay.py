@@ -14,7 +14,8 @@ those inputs, in recorded order, and compares what they produce with what was re
 
 * **vision** — the vision pipeline (``vision.pipeline.BeaconPipeline`` as ``wiring.beacon_pipeline`` builds it,
   then ``vision.report.bearings_fields``) on every recorded camera frame whose Bearings is in the recording
-  (the recorder keeps one frame in 30, ``MCAP_FRAMES_POLICY``, so vision is replayed on those). Statuses and
+  (the recorder keeps one frame in 30, ``MCAP_FRAMES_POLICY``, so vision is replayed on those; a STALE_FRAME
+  Bearings, the loop's timeout, names the last frame seen and is not that frame's result). Statuses and
   integers must be equal, floats within :data:`VISION_TOLERANCE` (the largest difference is reported); on the
   same machine and OpenCV version they are identical.
 
@@ -242,10 +243,12 @@ def replay_vision(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str,
                   window: tuple[float, float]) -> StreamResult:  # fmt: skip
     import numpy as np
 
-    from vision.report import bearings_fields
+    from vision.report import STALE_FRAME, bearings_fields
 
     out = StreamResult("vision")
-    by_frame = {(b.frame_seq, b.frame_stamp_ns): b for b in c.bearings.values()}
+    # a STALE_FRAME Bearings is the loop's timeout (no fresh frame), not a frame's result: it names the last
+    # frame seen, and must not stand in for that frame's own Bearings
+    by_frame = {(b.frame_seq, b.frame_stamp_ns): b for b in c.bearings.values() if b.status != STALE_FRAME}
     found = [(f, by_frame.get((f.seq, f.capture_stamp_ns))) for f in c.frames]
     pairs = [(f, b) for f, b in found if b is not None]
     if not pairs:

@@ -107,7 +107,9 @@ def test_an_altered_bearing_is_found_by_replaying_vision(recording: Path, tmp_pa
 
 def test_an_altered_command_is_reported_as_the_first_divergence(recording: Path, tmp_path: Path) -> None:
     def alter(msg: Any) -> Any | None:
-        if isinstance(msg, GaitCommand) and msg.source == "supervisor" and msg.seq == 120:
+        # a walking command from the 120th on (one that stops cannot turn: on a loaded machine the robot may
+        # be holding there)
+        if isinstance(msg, GaitCommand) and msg.source == "supervisor" and msg.seq >= 120 and not msg.stop:
             return msgspec.structs.replace(msg, turn_radps=msg.turn_radps + 0.001)
         return None
 
