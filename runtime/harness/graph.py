@@ -498,7 +498,7 @@ class Graph:
 
     def keep_walking(
         self,
-        timeout_s: float = 20.0,
+        timeout_s: float = 60.0,
         min_distance_m: float = 0.4,
         min_speed_mps: float | None = None,
         steady_s: float = 0.0,

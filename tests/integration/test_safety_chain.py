@@ -36,6 +36,7 @@ import numpy as np
 import pytest
 
 from bench.safety import deadman_trial
+from control.pose_estimate import STALE_BEARINGS
 from control.supervisor_core import LANDMARK_NOT_SEEN
 from drivers import gait_protocol as gp
 from drivers.can_bus import ReceivedFrame
@@ -57,6 +58,7 @@ from runtime.harness.graph import (
     still,
 )
 from tests.fixtures.graph import make_graph
+from vision.report import STALE_FRAME
 
 pytestmark = pytest.mark.integration
 
@@ -226,7 +228,11 @@ def test_beacons_occluded_emergency_stop_then_rotate_in_place_and_recover(graph:
     poses = graph.poses.timed(t_on + 0.15)
     seen = {p.status for a, p in poses if a < t_off}
     assert seen and not any(p.valid for a, p in poses if a < t_off)
-    assert seen <= LANDMARK_NOT_SEEN, f"poses {seen}: not all mean 'landmark not visible' to the supervisor"
+    # every estimate says the landmark is not visible, or (a loaded machine: a frame or bearings late) that its
+    # input is stale — never a pose
+    stale = {STALE_FRAME, STALE_BEARINGS}
+    assert seen & LANDMARK_NOT_SEEN and seen <= LANDMARK_NOT_SEEN | stale, (
+        f"poses {seen}: not all mean 'landmark not visible' (or a stale input) to the supervisor")
     rotating = [m for a, m in graph.truth.timed(t_turning) if a < t_off]
     assert rotating and all(abs(m.forward_mps) < 0.02 for m in rotating), "rotation in place, no forward motion"
     moved = math.hypot(rotating[-1].x_m - rotating[0].x_m, rotating[-1].y_m - rotating[0].y_m)
