@@ -42,11 +42,53 @@ def controller_step_us(n: int, repeats: int) -> tuple[float, float]:
     return float(np.median(a)), float(np.percentile(a, 99))
 
 
+def core_step_us(steps: int) -> tuple[float, float, dict[str, int]]:
+    """(median, p99) µs of one step of the supervisor's core as deployed (``SupervisorCore.step`` with the
+    default configuration: the short controller, the state machine, the command and state fields), over a
+    simulated approach: a unicycle at 30 Hz obeying the core's commands with exact poses and bearings; and how
+    many steps each mode took."""
+    from collections import Counter
+    from types import SimpleNamespace
+
+    from control.camera_map import camera_map
+    from runtime.config import default_config
+    from runtime.processes.supervisor import core_for
+
+    cfg = default_config()
+    core = core_for(cfg, paths="now")
+    landmark = core.settings.goal.landmark
+    q = np.array([0.4, -2.6, 0.15])
+    dt_ns = int(1e9 / 30)
+    now = 10**12
+    core.request_goal(SimpleNamespace(kind="pose", pose=(0.0, -1.6, 0.0)), now)
+    times, modes = [], Counter[str]()
+    for k in range(steps):
+        now += dt_ns
+        z = camera_map(q, landmark)
+        core.add_bearings(SimpleNamespace(seq=k, stamp_ns=now, status="OK", zeta=tuple(float(v) for v in z),
+                                          seen_zeta=tuple(float(v) for v in z), frame_stamp_ns=now))  # fmt: skip
+        pose = SimpleNamespace(seq=k, valid=True, status="OK", x_m=float(q[0]), y_m=float(q[1]),
+                               theta_rad=float(q[2]), frame_stamp_ns=now, replayed=False)  # fmt: skip
+        t = time.perf_counter()
+        step = core.step(pose, now)
+        times.append(time.perf_counter() - t)
+        modes[step.state["mode"]] += 1
+        v, w = step.command["forward_mps"], step.command["turn_radps"]
+        q = q + (dt_ns / 1e9) * np.array([-np.sin(q[2]) * v, np.cos(q[2]) * v, w])
+        if step.state["mode"] == "done":
+            break
+    a = np.array(times) * 1e6
+    return float(np.median(a)), float(np.percentile(a, 99)), dict(modes)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="rhex-servo bench control")
     p.add_argument("--campaign-runs", type=int, default=10_000)
     p.add_argument("--jobs", type=int, default=2)
     args = p.parse_args(argv)
+    med, p99, modes = core_step_us(3000)
+    print(f"supervisor core step as deployed (state machine, short controller, fields), 1 robot: median {med:8.1f} µs"
+          f"   p99 {p99:8.1f} µs   ({sum(modes.values())} steps: {modes})")
     med, p99 = controller_step_us(1, 2000)
     print(f"controller step (φ, ∇φ, ξ, σ₃, u), 1 robot:        median {med:8.1f} µs   p99 {p99:8.1f} µs")
     med, p99 = controller_step_us(10_000, 50)
