@@ -625,11 +625,13 @@ class Supervisor:
             self._go(State.F1, t, track_plan=None)  # the path's end: f₁ and the fine approach finish
             return None
         if status is pt.Status.TRACKING:
+            here = None  # the camera map at the estimated pose: once for the steering and the check
             if measured is not None and view is not None:
-                w = self._keep_in_view(qc, measured, view, v, w)
+                here = camera_map(np.asarray(qc), view.landmark)
+                w = self._keep_in_view(qc, here, measured, view, v, w)
             ahead = predict_pose(qc, [(0.0, v, w)], 0.0, p.track_horizon_s)
-            if measured is not None and view is not None:
-                change = camera_map(np.asarray(ahead), view.landmark) - camera_map(np.asarray(qc), view.landmark)
+            if here is not None and measured is not None and view is not None:
+                change = camera_map(np.asarray(ahead), view.landmark) - here
                 inside = bool(self.nav.inside_image(measured + change)[0])  # type: ignore[union-attr]
             else:
                 inside = bool(self.nav.inside(np.asarray(ahead)[None, :])[0])  # type: ignore[union-attr]
@@ -641,20 +643,19 @@ class Supervisor:
         self._m = replace(self._m, track_last_plan_s=t, track_note=why)
         return None
 
-    def _keep_in_view(self, qc: tuple[float, float, float], measured: np.ndarray, view: ViewGeometry, v: float,
-                      w: float) -> float:
+    def _keep_in_view(self, qc: tuple[float, float, float], here: np.ndarray, measured: np.ndarray,
+                      view: ViewGeometry, v: float, w: float) -> float:
         """The walk's turn rate, changed as little as needed so that the bearings predicted ``track_horizon_s``
         ahead stay ``track_view_margin_rad`` inside Q's field-of-view limits: the walk's own motion sweeps the
         bearings (a beacon beside the path drifts towards the image's edge), and turning while walking keeps
         it in (a rotation by Δ moves every bearing to ζ − Δ) where stopping would hand the robot to f̂₂. Only
-        within the tracker's turn rate; what cannot be kept in is left to the check that follows."""
+        within the tracker's turn rate; what cannot be kept in is left to the check that follows. ``here``: the
+        camera map at ``qc`` (the caller's, shared with that check)."""
         p = self.params
         if v == 0.0:
             return w
         h = p.track_horizon_s
-        change = camera_map(np.asarray(predict_pose(qc, [(0.0, v, 0.0)], 0.0, h)), view.landmark) - camera_map(
-            np.asarray(qc), view.landmark
-        )
+        change = camera_map(np.asarray(predict_pose(qc, [(0.0, v, 0.0)], 0.0, h)), view.landmark) - here
         zeta = np.asarray(measured, dtype=float) + np.asarray(change, dtype=float).reshape(3)
         lo, hi = heading_window((float(zeta[0]), float(zeta[1]), float(zeta[2])),
                                 replace(view, margin_rad=p.track_view_margin_rad))  # fmt: skip
