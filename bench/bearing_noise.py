@@ -33,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from control.camera_map import camera_map, wrap_angle
+from control.camera_map import camera_map, inverse_camera_map, wrap_angle
+from control.errors import ControlError
 from runtime.config import RobotConfig, load_config
 from runtime.figures import machine
 from runtime.processes import wiring
@@ -104,7 +105,16 @@ def _corr(a: list[float], b: list[float]) -> float:
     return float(np.corrcoef(np.asarray(a), np.asarray(b))[0, 1]) if len(a) > 2 else math.nan
 
 
-def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True) -> dict[str, Any]:
+def _pose_from(zeta: np.ndarray, levels: Levels) -> tuple[float, float, float] | None:
+    try:
+        x, y, theta = (float(v) for v in inverse_camera_map(tuple(float(z) for z in zeta), levels.landmark))
+    except ControlError:
+        return None
+    return x, y, theta
+
+
+def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True, near: int = 0) -> dict[str, Any]:
+    """Both levels at ``poses``; the last ``near`` of them (near the goal) also give the standing pose error."""
     cfg = levels.cfg
     fx, radius = cfg.camera.fx_px, cfg.landmark.beacon_radius_m
     out: dict[str, Any] = {}
@@ -116,6 +126,8 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True) -> dic
         r_pairs: dict[float, tuple[list[float], list[float]]] = {d: ([], []) for d in R_SHIFTS_PX}
         bearing: list[tuple[float, float]] = []  # (distance to the middle beacon, bearing error rad)
         by_roll: dict[float, list[float]] = {r: [] for r in ROLLS_RAD}
+        per_beacon: dict[float, list[np.ndarray]] = {r: [] for r in (0.0, ROLLS_RAD[-1])}
+        at_goal: list[tuple[float, float]] = []  # (position error m, heading error rad), standing near the goal
         for i, pose in enumerate(poses):
             if progress:
                 print(f"\r{name}: pose {i + 1}/{len(poses)}", end="", file=sys.stderr)
@@ -137,6 +149,15 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True) -> dic
                 rolled = base if roll == 0 else obs(pose, 0.0, roll, seed=5)
                 if rolled is not None:
                     by_roll[roll] += rolled[0].tolist()
+                    if roll in per_beacon:
+                        per_beacon[roll].append(rolled[0])
+            if i >= len(poses) - near:  # standing near the goal: the pose from four frames' mean bearings
+                frames = [o for o in (obs(pose, seed=6 + k) for k in range(4)) if o is not None]
+                if frames:
+                    est = _pose_from(np.mean([o[1] for o in frames], axis=0), levels)
+                    if est is not None:
+                        at_goal.append((math.hypot(est[0] - pose[0], est[1] - pose[1]),
+                                        abs(float(wrap_angle(est[2] - pose[2])))))  # fmt: skip
             again = obs(pose, seed=1)
             if again is not None:
                 white += (again[0] - base[0]).tolist()
@@ -178,6 +199,7 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True) -> dic
                                 "rms_deg": float(np.sqrt((e**2).mean())) if m.any() else None,
                                 "p95_deg": float(np.percentile(e, 95)) if m.any() else None})  # fmt: skip
         e_all = np.degrees(np.abs(be[:, 1]))
+        g = np.asarray(at_goal)
         out[name] = {
             "beacons": len(c),
             "column_mean_px": float(c.mean()),
@@ -192,12 +214,21 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True) -> dic
             "bearing_median_deg": float(np.median(e_all)),
             "bearing_p95_deg": float(np.percentile(e_all, 95)),
             "bearing_by_distance": by_distance,
+            "column_by_beacon": [{"roll_rad": r, "n": len(v), "mean_px": np.mean(v, axis=0).tolist(),
+                                  "std_px": np.std(v, axis=0).tolist()} for r, v in per_beacon.items() if v],
+            "at_goal": {"n": len(g), "position_rms_mm": float(1e3 * np.sqrt((g[:, 0] ** 2).mean())),
+                        "position_median_mm": float(1e3 * np.median(g[:, 0])),
+                        "heading_rms_mrad": float(1e3 * np.sqrt((g[:, 1] ** 2).mean()))} if len(g) else None,
         }
     return out
 
 
 def _f(v: Any, fmt: str = ".3f") -> str:
     return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+
+def _figures(v: Any) -> str:
+    return "(" + ", ".join(f"{e:g}" for e in v) + ")" if isinstance(v, list | tuple) else f"{v:g}"
 
 
 def report(res: dict[str, Any], command: str) -> str:
@@ -208,7 +239,7 @@ def report(res: dict[str, Any], command: str) -> str:
         f"Command: `{command}`  ",
         f"Machine: {res['machine']}  ",
         f"Poses: {res['poses']} ({res['poses'] - res['poses'] // 4} uniform over Q, {res['poses'] // 4} within "
-        "a few cm of the goal); model: " + ", ".join(f"{k} {v:g}" for k, v in res["model"].items()),
+        "a few cm of the goal); model: " + ", ".join(f"{k} {_figures(v)}" for k, v in res["model"].items()),
         "",
         "| figure | pixel level (renderer + pipeline) | bearings level (model) |",
         "|---|---|---|",
@@ -238,6 +269,20 @@ def report(res: dict[str, Any], command: str) -> str:
         f"| bearing error median / p95 (°) | {_f(p['bearing_median_deg'], '.4f')} / {_f(p['bearing_p95_deg'], '.4f')}"
         f" | {_f(b['bearing_median_deg'], '.4f')} / {_f(b['bearing_p95_deg'], '.4f')} |",
     ]
+    for rp, rb in zip(p["column_by_beacon"], b["column_by_beacon"], strict=True):
+        for j in range(3):
+            lines.append(f"| beacon {j + 1}: column error mean / std (px), camera roll {rp['roll_rad']:g} rad | "
+                         f"{_f(rp['mean_px'][j])} / {_f(rp['std_px'][j])} | "
+                         f"{_f(rb['mean_px'][j])} / {_f(rb['std_px'][j])} |")  # fmt: skip
+    gp, gb = p["at_goal"], b["at_goal"]
+    if gp and gb:
+        lines += [
+            f"| standing near the goal, pose from 4 frames (n {gp['n']} / {gb['n']}): position error rms / median "
+            f"(mm) | {_f(gp['position_rms_mm'], '.2f')} / {_f(gp['position_median_mm'], '.2f')} | "
+            f"{_f(gb['position_rms_mm'], '.2f')} / {_f(gb['position_median_mm'], '.2f')} |",
+            f"| … heading error rms (mrad) | {_f(gp['heading_rms_mrad'], '.2f')} | "
+            f"{_f(gb['heading_rms_mrad'], '.2f')} |",
+        ]
     for rp, rb in zip(p["bearing_by_distance"], b["bearing_by_distance"], strict=True):
         lines.append(f"| bearing rms (°) at {rp['lo_m']:g}–{rp['hi_m']:g} m (n {rp['n']} / {rb['n']}) | "
                      f"{_f(rp['rms_deg'], '.4f')} | {_f(rb['rms_deg'], '.4f')} |")  # fmt: skip
@@ -256,7 +301,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = load_config(None, ())
     levels = Levels(cfg, args.seed)
     poses = draw_poses(cfg, args.poses, args.seed)
-    res: dict[str, Any] = measure(levels, poses, progress=not args.quiet)
+    res: dict[str, Any] = measure(levels, poses, progress=not args.quiet, near=args.poses // 4)
     res.update(poses=args.poses, seed=args.seed, machine=machine(),
                model=asdict(levels.model))
     command = "rhex-servo bench bearing-noise " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 
 def _any(v: float) -> bool:
@@ -33,9 +33,18 @@ def check_numbers(
     error: type[Exception] = ValueError,
 ) -> None:
     """Raise ``error`` naming the first field of ``obj`` that is not a finite real number (``finite``), not one
-    ≥ 0 (``nonnegative``) or not one > 0 (``positive``). A bool is not a number here; numpy scalars are."""
+    ≥ 0 (``nonnegative``) or not one > 0 (``positive``). A bool is not a number here; numpy scalars are. A
+    field holding a tuple (one figure per beacon, say) must be a non-empty tuple of such numbers."""
     for (bound, holds), names in zip(_BOUNDS, (finite, nonnegative, positive), strict=True):
         for name in names:
             v = getattr(obj, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or not holds(float(v)):
+            if isinstance(v, tuple):
+                if not v or not all(_number(e, holds) for e in v):
+                    raise error(f"{type(obj).__name__}.{name} must be a tuple of finite numbers{bound}, got {v!r}")
+            elif not _number(v, holds):
                 raise error(f"{type(obj).__name__}.{name} must be a finite number{bound}, got {v!r}")
+
+
+def _number(v: object, holds: Callable[[float], bool]) -> bool:
+    return (not isinstance(v, bool) and isinstance(v, numbers.Real) and math.isfinite(v)
+            and holds(float(v)))  # fmt: skip

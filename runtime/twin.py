@@ -60,7 +60,7 @@ from runtime.messages import (
 from runtime.processes import wiring
 from runtime.processes.driver_node import command_input
 from runtime.processes.supervisor import core_for
-from sim_backend.centroid_error import CentroidErrorField, CentroidErrorModel
+from sim_backend.centroid_error import CentroidErrorField, CentroidErrorModel, silhouette_centre_points
 from sim_backend.motor_stack import MotorStackCore, TruthSample
 from sim_backend.robot_model import RobotModel
 from sim_backend.truth import truth_fields
@@ -102,9 +102,10 @@ class Disturbances:
     """Named disturbance models, each with a default and an off switch (0 or False).
 
     ``centroid_error_scale`` (bearings level; 0: off): the vision pipeline's centroid error in image column,
-    measured on rendered frames (``sim_backend.centroid_error``, docs/results/bearing-noise), times this: a
-    mean offset, an error that depends on where each beacon falls on the pixel grid (std 0.25 px upright,
-    0.14 px leaning; about 0.03° of bearing) and a little white noise per frame; the bearings are then
+    measured on rendered frames (``sim_backend.centroid_error``, docs/results/bearing-noise), times this: the
+    silhouette's offset outwards of the beacon's axis (geometry), a mean offset and an error that depends on
+    where each beacon falls on the pixel grid (per beacon colour: std 0.21–0.27 px upright, 0.08–0.17 px
+    leaning; about 0.03° of bearing) and a little white noise per frame; the bearings are then
     computed from the centroids by the pipeline's own functions (undistortion, roll correction), so the gait's
     pitch and roll act on them as on real frames. ``bearing_noise_rad``: an optional extra zero-mean Gaussian
     error on every bearing (off by default; the first version's model, 0.055° on every frame, averaged away at
@@ -195,6 +196,12 @@ class BearingsCamera:
         inside &= (px[:, 1] >= 0) & (px[:, 1] <= h - 1)
         cents = np.where(inside[:, None], px, np.nan)
         if self.field is not None and inside.any():
+            # the blob's centre is its silhouette's, outwards of the axis (sim_backend.centroid_error, item 1)
+            cam_xy = self.camera.camera_position_world(np.asarray(pose, dtype=np.float64))
+            edges = self.camera.project_world(silhouette_centre_points(cam_xy, self.beacons_w, self.radius_m),
+                                              pose, roll_rad, pitch_rad)[0][:, 0]  # fmt: skip
+            mid = 0.5 * (edges[0::2] + edges[1::2])
+            cents[:, 0] = np.where(np.isfinite(mid), mid, cents[:, 0])
             ok = inside & np.isfinite(tilt)
             du = self.field.column_error(np.where(ok, px[:, 0], 0.0), np.where(ok, r_px, 0.0),
                                          np.where(ok, tilt, 0.0), rng)  # fmt: skip

@@ -2,25 +2,37 @@
 
 What was measured (``rhex-servo bench bearing-noise``, docs/results/bearing-noise): on frames rendered by the
 simulated camera, the pipeline's centroid of a beacon differs in image column from the projection of the
-beacon's centre by a mean of about +0.09 px and a standard deviation of about 0.26 px — a bearing error of
-about 0.03°, nearly flat with distance. Almost none of it is sensor noise: the same pose rendered with fresh
-noise moves the centroid by ~0.03 px. It is a deterministic function of where the beacon's blob falls on the
-pixel grid — periodic, with a period of one pixel, in the beacon's image column ``u`` and in its image
-radius ``r`` (moving either by exactly 1 px brings the error back, correlation ≈ 0.8–0.98), and gone within a
-fraction of a pixel (correlation ≈ 0.5 after 0.1 px of ``r``, ≈ 0.3 after 0.25 px of ``u``). So near the goal,
-where a millimetre of motion moves a beacon by a third of a pixel, the error neither averages away over
-frames (it is not white) nor stays fixed (it is not a constant bias).
+beacon's centre in two ways.
 
-The model: ``du = bias(tilt) + sigma(tilt) · F_b(u mod 1, r mod 1) + white``, where ``F_b`` is a random field of unit
-variance on the torus, one per beacon, drawn once per run — value noise: independent standard normal values
-on a ``CELLS_U × CELLS_R`` lattice, interpolated with smoothstep weights and normalised by the root of the
-weights' squares so that the variance is one everywhere. ``white`` is a fresh N(0, noise²) per frame. The
-error is largest when the beacon stands upright in the image (std ≈ 0.25 px) and smaller when its edges
-cross the pixel grid at a slant (≈ 0.14 px once its axis leans by a pixel or more over the blob's height):
-the gait's roll and, off the image centre, its pitch lean it while walking; standing at the goal it is
-upright. The
-row error (``dv``) is not modelled: through the roll correction (eq. 57) it moves the bearings by far less
-than ``du`` does (the bench shows the bearing error is the column error over the focal length).
+1. **Geometry** (exact, not fitted). A beacon is a vertical cylinder; its silhouette is bounded by the two
+   rays tangent to it, at angles β ± δ (δ = asin(R/d)) about the ray to its axis at β. On the image plane
+   tan(β + δ) and tan(β − δ) are not symmetric about tan β: the blob's centre lies *outwards* of the
+   projection of the axis, by ≈ f·tan β·sec²β·δ² — 0.1 px at the goal for the outer beacons, up to ~0.6 px
+   at 1 m. The model places each beacon's centroid at the midpoint of the projections of its two tangent
+   points (:func:`silhouette_centre_points`), which removes that bias from the fit below: it explains the
+   outer beacons' opposite offsets near the landmark (−0.56 / +0.46 px mean beyond an image radius of 18 px;
+   0.1 / 0.06 px left after it) and most of the larger spread there (std 0.41 → 0.25 px).
+2. **The pixel grid** (fitted). What remains is a deterministic function of where the blob falls on the
+   pixel grid — periodic, with a period of one pixel, in the beacon's image column ``u`` and in its image
+   radius ``r`` (moving either by exactly 1 px brings the error back, correlation ≈ 0.8–0.98), gone within
+   a fraction of a pixel (correlation ≈ 0.5 after 0.1 px of ``r``, ≈ 0.3 after 0.25 px of ``u``) — and a
+   little sensor noise (the same pose rendered with fresh noise moves the centroid by ~0.03 px). So near the
+   goal, where a millimetre of motion moves a beacon by a third of a pixel, it neither averages away over
+   frames (it is not white) nor stays fixed (it is not a constant bias). Its size depends on the beacon's
+   colour (the three colours segment differently against the background: red has the largest spread,
+   green and blue leaning have half of it) and on how its edges meet the pixel grid: largest when the
+   beacon stands upright in the image (as when the robot stands still), smaller once its axis leans by half
+   a pixel or more over the blob's height (the gait's roll and, off the image centre, its pitch).
+
+The model: ``du = bias_b(tilt) + sigma_b(tilt) · F_b(u mod 1, r mod 1) + white``, where ``F_b`` is a random
+field of unit variance on the torus, one per beacon, drawn once per run — value noise: independent standard
+normal values on a ``CELLS_U × CELLS_R`` lattice, interpolated with smoothstep weights and normalised by the
+root of the weights' squares so that the variance is one everywhere. ``white`` is a fresh N(0, noise²) per
+frame; ``bias_b`` and ``sigma_b`` are per beacon (fitted for the default landmark's colours: another
+landmark should re-run the bench). The three beacons' errors are independent (measured cross-correlations
+≤ 0.04 near the goal). The row error (``dv``) is not modelled: through the roll correction (eq. 57) it moves
+the bearings by far less than ``du`` does (the bench shows the bearing error is the column error over the
+focal length).
 """
 
 from __future__ import annotations
@@ -40,38 +52,61 @@ CELLS_R = 5
 """Lattice cells per pixel of image radius: 0.1 px, where the measured correlation is ≈ 0.5."""
 
 
+def silhouette_centre_points(camera_xy: ArrayLike, beacons_w: ArrayLike, radius_m: float) -> FloatArray:
+    """The two points where the rays from the camera touch each vertical cylinder of radius ``radius_m``
+    standing at ``beacons_w`` (N, 3), at the beacons' heights: (2N, 3), beacon i's at rows 2i and 2i + 1.
+    The midpoint of their projections is the column centre of the beacon's silhouette (item 1 above); a
+    camera inside a cylinder gets NaN points."""
+    b = np.asarray(beacons_w, dtype=np.float64).reshape(-1, 3)
+    v = np.asarray(camera_xy, dtype=np.float64)[:2] - b[:, :2]
+    d = np.hypot(v[:, 0], v[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a = np.arccos(radius_m / d)  # the tangent point's angle from the direction to the camera
+        base = np.arctan2(v[:, 1], v[:, 0])
+    ang = np.stack([base + a, base - a], axis=1).reshape(-1)
+    out = np.repeat(b, 2, axis=0)
+    out[:, 0] += radius_m * np.cos(ang)
+    out[:, 1] += radius_m * np.sin(ang)
+    return out
+
+
 def _smoothstep(t: FloatArray) -> FloatArray:
     return t * t * (3.0 - 2.0 * t)
 
 
+Triple = tuple[float, float, float]
+
+
 @dataclass(frozen=True)
 class CentroidErrorModel:
-    """The model's figures, in pixels of image column; ``scale`` multiplies every one (0 switches it off).
+    """The model's figures, in pixels of image column, per beacon (left to right, the landmark's order);
+    ``scale`` multiplies every one (0 switches the model off, the silhouette geometry included).
 
-    Upright (the beacon's vertical edges along pixel columns, as when the robot stands level) the error has
-    mean ``bias_px`` and std ``sigma_px``; when the edges are tilted across the pixel grid (the gait's roll, or
-    pitch seen off the image centre), their quantisation averages along the blob and the error falls towards
-    ``tilted_bias_px`` / ``tilted_sigma_px``, as exp(−tilt / ``tilt_scale_px``), where the tilt is how far the
-    beacon's axis moves in column from the bottom of its blob to the top (px). Beacons whose image radius
-    exceeds ``near_radius_px`` (nearer than about 1.5 m with the default beacons and lens) have a larger error:
-    the std grows by 1 for every ``near_growth_px`` of radius beyond it (measured: about ×1.2 at 16–20 px and
-    ×1.7 beyond 20 px).
+    Upright (the beacon's vertical edges along pixel columns, as when the robot stands level) the error of
+    beacon b has mean ``bias_px[b]`` and std ``sigma_px[b]``; when the edges are tilted across the pixel grid
+    (the gait's roll, or pitch seen off the image centre), their quantisation averages along the blob and the
+    error falls towards ``tilted_bias_px[b]`` / ``tilted_sigma_px[b]``, as exp(−tilt / ``tilt_scale_px``),
+    where the tilt is how far the beacon's axis moves in column from the bottom of its blob to the top (px).
+    The sigmas are the field's alone (the measured std less the white part ``noise_px``, in quadrature). Fit:
+    1200 poses (900 uniform over Q, 300 near the goal), rolls 0 … 0.02 rad; docs/results/bearing-noise.
     """
 
-    bias_px: float = 0.085
-    sigma_px: float = 0.25
-    tilted_bias_px: float = 0.045
-    tilted_sigma_px: float = 0.14
+    bias_px: Triple = (0.158, 0.100, 0.029)
+    sigma_px: Triple = (0.270, 0.213, 0.223)
+    tilted_bias_px: Triple = (0.111, 0.057, -0.008)
+    tilted_sigma_px: Triple = (0.165, 0.089, 0.083)
     tilt_scale_px: float = 0.45
-    near_radius_px: float = 14.0
-    near_growth_px: float = 9.0
     noise_px: float = 0.03
     scale: float = 1.0
 
     def __post_init__(self) -> None:
-        check_numbers(self, finite=("bias_px", "tilted_bias_px", "near_radius_px"),
+        check_numbers(self, finite=("bias_px", "tilted_bias_px"),
                       nonnegative=("sigma_px", "tilted_sigma_px", "noise_px", "scale"),
-                      positive=("tilt_scale_px", "near_growth_px"))  # fmt: skip
+                      positive=("tilt_scale_px",))  # fmt: skip
+        for name in ("bias_px", "sigma_px", "tilted_bias_px", "tilted_sigma_px"):
+            if len(getattr(self, name)) != 3:
+                raise ValueError(f"CentroidErrorModel.{name} must hold one figure per beacon (3), "
+                                 f"got {getattr(self, name)!r}")  # fmt: skip
 
     @property
     def off(self) -> bool:
@@ -81,13 +116,12 @@ class CentroidErrorModel:
         """One run's fields (one per beacon), drawn from ``rng``."""
         return CentroidErrorField(self, rng.standard_normal((beacons, CELLS_U, CELLS_R)))
 
-    def bias_and_sigma(self, tilt_px: ArrayLike, r_px: ArrayLike = 0.0) -> tuple[FloatArray, FloatArray]:
-        """The mean and std of the column error at this edge tilt and image radius (px), per beacon."""
+    def bias_and_sigma(self, tilt_px: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """The mean and std of each beacon's column error at its edge tilt (px; one per beacon)."""
         k = np.exp(-np.abs(np.asarray(tilt_px, dtype=np.float64)) / self.tilt_scale_px)
-        bias = self.tilted_bias_px + (self.bias_px - self.tilted_bias_px) * k
-        sigma = self.tilted_sigma_px + (self.sigma_px - self.tilted_sigma_px) * k
-        near = 1.0 + np.maximum(np.asarray(r_px, dtype=np.float64) - self.near_radius_px, 0.0) / self.near_growth_px
-        return self.scale * bias, self.scale * sigma * near
+        b0, b1 = np.asarray(self.bias_px), np.asarray(self.tilted_bias_px)
+        s0, s1 = np.asarray(self.sigma_px), np.asarray(self.tilted_sigma_px)
+        return self.scale * (b1 + (b0 - b1) * k), self.scale * (s1 + (s0 - s1) * k)
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,7 +150,7 @@ class CentroidErrorField:
         """The column error (px) of each beacon's centroid at image column ``u_px``, radius ``r_px`` and edge
         tilt ``tilt_px``; finite inputs only. The white part is drawn from ``rng`` (nothing drawn when off)."""
         m = self.model
-        bias, sigma = m.bias_and_sigma(tilt_px, r_px)
+        bias, sigma = m.bias_and_sigma(tilt_px)
         du = bias + sigma * self.unit_field(u_px, r_px)
         if m.noise_px > 0 and m.scale > 0:
             du = du + rng.normal(0.0, m.scale * m.noise_px, du.shape)

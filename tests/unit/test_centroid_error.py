@@ -12,6 +12,7 @@ from runtime.config import load_config
 from runtime.processes import wiring
 from runtime.twin import BearingsCamera, Disturbances
 from sim_backend.centroid_error import CELLS_U, CentroidErrorModel
+from sim_backend.render import Disturbance
 from vision.pipeline import Status
 
 CFG = load_config(None, ())
@@ -34,17 +35,46 @@ def test_the_unit_field_has_unit_variance_everywhere_and_is_periodic_in_u_and_r(
     assert not np.allclose(a, f.unit_field([3.3 + 0.5 / CELLS_U, 100.7, 400.1], [5.2, 8.9, 20.05]))
 
 
-def test_a_leaning_beacon_has_a_smaller_error_than_an_upright_one() -> None:
+def test_a_leaning_beacon_has_a_smaller_error_than_an_upright_one_and_each_beacon_has_its_own() -> None:
     m = CentroidErrorModel()
-    b0, s0 = m.bias_and_sigma([0.0])
-    b1, s1 = m.bias_and_sigma([5.0])
-    assert b0[0] == pytest.approx(m.bias_px) and s0[0] == pytest.approx(m.sigma_px)
-    assert b1[0] == pytest.approx(m.tilted_bias_px, abs=1e-3) and s1[0] == pytest.approx(m.tilted_sigma_px, abs=1e-3)
+    b0, s0 = m.bias_and_sigma([0.0, 0.0, 0.0])
+    b1, s1 = m.bias_and_sigma([5.0, 5.0, 5.0])
+    assert np.allclose(b0, m.bias_px) and np.allclose(s0, m.sigma_px)
+    assert np.allclose(b1, m.tilted_bias_px, atol=1e-3) and np.allclose(s1, m.tilted_sigma_px, atol=1e-3)
+    _, mixed_s = m.bias_and_sigma([0.0, 5.0, 0.0])  # each beacon at its own tilt
+    assert mixed_s[0] == pytest.approx(m.sigma_px[0]) and mixed_s[1] == pytest.approx(m.tilted_sigma_px[1], abs=1e-3)
     rng = np.random.default_rng(1)
     up = np.array([f.column_error([100.0, 200.0, 300.0], [8.0, 8.0, 8.0], [0.0] * 3, rng) for f in _fields(2000)])
     lean = np.array([f.column_error([100.0, 200.0, 300.0], [8.0, 8.0, 8.0], [3.0] * 3, rng) for f in _fields(2000)])
-    assert up.std() == pytest.approx(math.hypot(m.sigma_px, m.noise_px), rel=0.08)
-    assert lean.std() < 0.75 * up.std()
+    for k in range(3):
+        assert up[:, k].std() == pytest.approx(math.hypot(m.sigma_px[k], m.noise_px), rel=0.08)
+        assert up[:, k].mean() == pytest.approx(m.bias_px[k], abs=0.02)
+        assert lean[:, k].std() < 0.75 * up[:, k].std()
+
+
+def test_the_blob_centre_is_the_silhouettes_outwards_of_the_axis_as_on_rendered_frames() -> None:
+    """Near the landmark the outer beacons' rendered blobs sit outwards of the projections of their axes (the
+    rays tangent to a cylinder are not symmetric about its axis on the image plane); the model's silhouette
+    centre removes most of that offset, the centre's projection does not."""
+    renderer = wiring.renderer_factory(CFG)()
+    zero = CentroidErrorModel(bias_px=(0.0,) * 3, sigma_px=(0.0,) * 3, tilted_bias_px=(0.0,) * 3,
+                              tilted_sigma_px=(0.0,) * 3, noise_px=0.0)  # fmt: skip
+    with_geometry = BearingsCamera(CFG, zero.draw(np.random.default_rng(0)))
+    centre_only = BearingsCamera(CFG)
+    rng = np.random.default_rng(4)
+    by_model, by_centre = [], []
+    for i in range(40):
+        pose = (float(rng.uniform(-0.03, 0.03)), float(rng.uniform(-1.15, -1.05)), float(rng.uniform(-0.02, 0.02)))
+        frame = renderer.render(pose, Disturbance(noise_sigma=CFG.sim_robot.pixel_noise_std), seed=i)
+        a = with_geometry.observe(pose, 0.0, 0.0, 0.0, np.random.default_rng(0))
+        c = centre_only.observe(pose, 0.0, 0.0, 0.0, np.random.default_rng(0))
+        assert a.status is Status.OK and c.status is Status.OK
+        by_model.append(frame.centroids_px[:, 0] - a.centroids_px[:, 0])
+        by_centre.append(frame.centroids_px[:, 0] - c.centroids_px[:, 0])
+    off_model, off_centre = np.mean(by_model, axis=0), np.mean(by_centre, axis=0)
+    assert off_centre[0] < -0.2 and off_centre[2] > 0.2  # outwards: left beacon further left, right further right
+    assert abs(off_model[0]) < 0.5 * abs(off_centre[0]) and abs(off_model[2]) < 0.5 * abs(off_centre[2])
+    assert abs(off_model[1] - off_centre[1]) < 0.02  # the middle beacon, seen head-on, has no such offset
 
 
 def test_scale_zero_is_off_and_bad_figures_are_refused() -> None:
@@ -55,11 +85,13 @@ def test_scale_zero_is_off_and_bad_figures_are_refused() -> None:
                           np.zeros(3))  # fmt: skip
     assert Disturbances.none().centroid_model.off and not Disturbances().centroid_model.off
     with pytest.raises(ValueError, match="sigma"):
-        CentroidErrorModel(sigma_px=-0.1)
+        CentroidErrorModel(sigma_px=(0.2, -0.1, 0.2))
+    with pytest.raises(ValueError, match="one figure per beacon"):
+        CentroidErrorModel(sigma_px=(0.2, 0.2))
     with pytest.raises(ValueError, match="tilt_scale_px"):
         CentroidErrorModel(tilt_scale_px=0.0)
     with pytest.raises(ValueError, match="bias_px"):
-        CentroidErrorModel(bias_px=math.nan)
+        CentroidErrorModel(bias_px=(0.1, math.nan, 0.1))
     with pytest.raises(ValueError, match="scale"):
         Disturbances(centroid_error_scale=-1.0)
 
