@@ -114,11 +114,18 @@ def _pose_from(zeta: np.ndarray, levels: Levels) -> tuple[float, float, float] |
 
 
 def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True, near: int = 0) -> dict[str, Any]:
-    """Both levels at ``poses``; the last ``near`` of them (near the goal) also give the standing pose error."""
+    """Both levels at ``poses``; the last ``near`` of them (near the goal) also give the standing pose error.
+
+    Like for like: a figure counts only the observations both levels made (the same pose, turn, step and
+    camera tilt). A probe pass of the bearings level finds which it makes, the pixel level then observes only
+    those and the bearings level only those the pixels made (the model says OK for a few poses within a metre
+    of the landmark where the pipeline refuses the frame: those would otherwise weigh on one side only)."""
     cfg = levels.cfg
     fx, radius = cfg.camera.fx_px, cfg.landmark.beacon_radius_m
     out: dict[str, Any] = {}
-    for name in ("pixels", "bearings"):
+    made: dict[str, set[tuple[Any, ...]]] = {"probe": set(), "pixels": set()}
+    for name in ("probe", "pixels", "bearings"):
+        allowed = {"probe": None, "pixels": made["probe"], "bearings": made["pixels"]}[name]
         col: list[float] = []
         radii: list[float] = []
         white: list[float] = []
@@ -133,12 +140,18 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True, near: 
                 print(f"\r{name}: pose {i + 1}/{len(poses)}", end="", file=sys.stderr)
 
             def obs(q: Pose, pitch: float = 0.0, roll: float = 0.0, seed: int = 0, _n: str = name,
-                    _i: int = i) -> tuple[np.ndarray, np.ndarray] | None:  # fmt: skip
-                if _n == "pixels":
-                    return levels.pixels(q, pitch, roll, seed=1000 * _i + seed)
-                return levels.bearings_level(q, pitch, roll)
+                    _i: int = i, _allowed: set[tuple[Any, ...]] | None = allowed
+                    ) -> tuple[np.ndarray, np.ndarray] | None:  # fmt: skip
+                key = (_i, seed, q, pitch, roll)
+                if _allowed is not None and key not in _allowed:
+                    return None
+                r = levels.pixels(q, pitch, roll, seed=1000 * _i + seed) if _n == "pixels" else (
+                    levels.bearings_level(q, pitch, roll))  # fmt: skip
+                if r is not None and _n in made:
+                    made[_n].add(key)
+                return r
 
-            if name == "bearings":
+            if name != "pixels":
                 levels.new_field()
             base = obs(pose)
             if base is None:
@@ -175,8 +188,8 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True, near: 
                 if shifted is not None:
                     r_pairs[d][0].append(float(base[0][1]))
                     r_pairs[d][1].append(float(shifted[0][1]))
-            pitch = float(levels.rng.uniform(-1, 1)) * 0.03  # the gait's amplitudes ([sim_robot], robot model)
-            roll = float(levels.rng.uniform(-1, 1)) * 0.02
+            gait = np.random.default_rng([i, 4]).uniform(-1, 1, 2)  # the same for both levels
+            pitch, roll = float(gait[0]) * 0.03, float(gait[1]) * 0.02  # the gait's amplitudes ([sim_robot])
             walking = obs(pose, pitch, roll, seed=4)
             if walking is not None:
                 err = wrap_angle(walking[1] - camera_map(np.asarray(pose, dtype=float), levels.landmark))
@@ -184,6 +197,8 @@ def measure(levels: Levels, poses: Sequence[Pose], progress: bool = True, near: 
                 bearing += [(dist, float(e)) for e in err]
         if progress:
             print(file=sys.stderr)
+        if name == "probe":
+            continue
         c, wh, rad = np.asarray(col), np.asarray(white), np.asarray(radii)
         by_radius = []
         for lo, hi in itertools.pairwise(RADIUS_BINS_PX):

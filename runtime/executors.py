@@ -55,10 +55,11 @@ def _import(name: str, extra: str) -> Any:
 
 
 @contextlib.contextmanager
-def open_executor(spec: str | None, jobs: int = 1) -> Iterator[Executor | None]:
+def open_executor(spec: str | None, jobs: int = 1, connect_timeout_s: float = 10.0) -> Iterator[Executor | None]:
     """The executor named by ``spec`` (see the module docstring); None means "run in this process".
 
-    Closed (cluster connections, pools, a LocalCluster) when the block ends.
+    Closed (cluster connections, pools, a LocalCluster) when the block ends. A dask scheduler that does not
+    answer within ``connect_timeout_s`` is an :class:`ExecutorError` naming its address.
     """
     name = (spec or LOCAL).strip()
     if name == LOCAL:
@@ -82,7 +83,7 @@ def open_executor(spec: str | None, jobs: int = 1) -> Iterator[Executor | None]:
             address = "tcp://" + name.split("://", 1)[1]
             cluster = None
             try:
-                client = Client(address, timeout=10)  # type: ignore[no-untyped-call]
+                client = Client(address, timeout=connect_timeout_s)  # type: ignore[no-untyped-call]
             except OSError as e:
                 raise ExecutorError(f"--executor {name}: no dask scheduler at {address}: {e}") from None
         try:

@@ -44,6 +44,6 @@ def test_a_bad_executor_is_a_one_line_error() -> None:
     with pytest.raises(ExecutorError, match="expected local, dask-local"), open_executor("spark://x"):
         pass
     with pytest.raises(ExecutorError, match=re.escape("no dask scheduler at tcp://127.0.0.1:9")), open_executor(
-        "dask://127.0.0.1:9"
+        "dask://127.0.0.1:9", connect_timeout_s=1.0
     ):
         pass
