@@ -27,16 +27,22 @@ beacon's centre in two ways.
 The model: ``du = bias_b(tilt) + sigma_b(tilt) · F_b(u mod 1, r mod 1) + white``, where ``F_b`` is a random
 field of unit variance on the torus, one per beacon, drawn once per run — value noise: independent standard
 normal values on a ``CELLS_U × CELLS_R`` lattice, interpolated with smoothstep weights and normalised by the
-root of the weights' squares so that the variance is one everywhere. ``white`` is a fresh N(0, noise²) per
-frame; ``bias_b`` and ``sigma_b`` are per beacon (fitted for the default landmark's colours: another
-landmark should re-run the bench). The three beacons' errors are independent (measured cross-correlations
-≤ 0.04 near the goal). The row error (``dv``) is not modelled: through the roll correction (eq. 57) it moves
-the bearings by far less than ``du`` does (the bench shows the bearing error is the column error over the
-focal length).
+root of the weights' squares so that the variance is one everywhere, plus (variance share ``fine_share``, 0.2)
+the same on a ``FINE_U × FINE_R`` lattice: the measured correlation falls to 0.8 within 0.05 px of column,
+faster than one lattice can while keeping 0.24 at 0.25 px (one 4 × 5 lattice gives 0.94 / 0.21; the mixture
+0.83 / 0.17). That part matters at the end of a run: walking slowly towards the goal, a beacon moves by ~0.03
+px a frame, and the faster the error decorrelates the more of it the fine approach's averaging removes (one
+lattice left the final error 0.07 cm above the pixel level's on 300 starts). ``white`` is a fresh N(0, noise²)
+per frame; ``bias_b`` and ``sigma_b`` are per beacon (fitted for the default landmark's colours: another
+landmark should re-run the bench). The three beacons' errors are independent (measured cross-correlations ≤
+0.04 near the goal). The row error (``dv``) is not modelled: through the roll correction (eq. 57) it moves the
+bearings by far less than ``du`` does (the bench shows the bearing error is the column error over the focal
+length).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +56,10 @@ CELLS_U = 4
 """Lattice cells per pixel of image column: one cell is 0.2 px, where the measured correlation is ≈ 0.5."""
 CELLS_R = 5
 """Lattice cells per pixel of image radius: 0.1 px, where the measured correlation is ≈ 0.5."""
+FINE_U = 16
+"""Cells per pixel of column of the fine lattice: the part of the error that is gone within 0.05 px."""
+FINE_R = 20
+"""... and per pixel of radius."""
 
 
 def silhouette_centre_points(camera_xy: ArrayLike, beacons_w: ArrayLike, radius_m: float) -> FloatArray:
@@ -74,6 +84,21 @@ def _smoothstep(t: FloatArray) -> FloatArray:
     return t * t * (3.0 - 2.0 * t)
 
 
+def _value_noise(g: FloatArray, u: FloatArray, r: FloatArray) -> FloatArray:
+    """Value noise of unit variance, periodic with 1 px in u and r: the lattice ``g`` (beacons, cells_u, cells_r)
+    of standard normals per pixel, interpolated with smoothstep weights and divided by the root of the
+    weights' squares; beacon b at (u[b], r[b])."""
+    cu, cr = g.shape[1], g.shape[2]
+    b = np.arange(len(u))
+    su, sr = np.mod(u, 1.0) * cu, np.mod(r, 1.0) * cr
+    i0, j0 = np.floor(su).astype(np.int64) % cu, np.floor(sr).astype(np.int64) % cr
+    i1, j1 = (i0 + 1) % cu, (j0 + 1) % cr
+    wu, wr = _smoothstep(su - np.floor(su)), _smoothstep(sr - np.floor(sr))
+    w00, w10, w01, w11 = (1 - wu) * (1 - wr), wu * (1 - wr), (1 - wu) * wr, wu * wr
+    num = w00 * g[b, i0, j0] + w10 * g[b, i1, j0] + w01 * g[b, i0, j1] + w11 * g[b, i1, j1]
+    return np.asarray(num / np.sqrt(w00**2 + w10**2 + w01**2 + w11**2), dtype=np.float64)
+
+
 Triple = tuple[float, float, float]
 
 
@@ -87,6 +112,7 @@ class CentroidErrorModel:
     (the gait's roll, or pitch seen off the image centre), their quantisation averages along the blob and the
     error falls towards ``tilted_bias_px[b]`` / ``tilted_sigma_px[b]``, as exp(−tilt / ``tilt_scale_px``),
     where the tilt is how far the beacon's axis moves in column from the bottom of its blob to the top (px).
+    ``fine_share`` is the share of the field's variance on the fine lattice (0: the coarse one alone).
     The sigmas are the field's alone (the measured std less the white part ``noise_px``, in quadrature). Fit:
     1200 poses (900 uniform over Q, 300 near the goal), rolls 0 … 0.02 rad; docs/results/bearing-noise.
     """
@@ -97,12 +123,15 @@ class CentroidErrorModel:
     tilted_sigma_px: Triple = (0.165, 0.089, 0.083)
     tilt_scale_px: float = 0.45
     noise_px: float = 0.03
+    fine_share: float = 0.2
     scale: float = 1.0
 
     def __post_init__(self) -> None:
         check_numbers(self, finite=("bias_px", "tilted_bias_px"),
-                      nonnegative=("sigma_px", "tilted_sigma_px", "noise_px", "scale"),
+                      nonnegative=("sigma_px", "tilted_sigma_px", "noise_px", "fine_share", "scale"),
                       positive=("tilt_scale_px",))  # fmt: skip
+        if self.fine_share > 1:
+            raise ValueError(f"CentroidErrorModel.fine_share must lie in [0, 1], got {self.fine_share!r}")
         for name in ("bias_px", "sigma_px", "tilted_bias_px", "tilted_sigma_px"):
             if len(getattr(self, name)) != 3:
                 raise ValueError(f"CentroidErrorModel.{name} must hold one figure per beacon (3), "
@@ -114,7 +143,8 @@ class CentroidErrorModel:
 
     def draw(self, rng: np.random.Generator, beacons: int = 3) -> CentroidErrorField:
         """One run's fields (one per beacon), drawn from ``rng``."""
-        return CentroidErrorField(self, rng.standard_normal((beacons, CELLS_U, CELLS_R)))
+        coarse = rng.standard_normal((beacons, CELLS_U, CELLS_R))
+        return CentroidErrorField(self, coarse, rng.standard_normal((beacons, FINE_U, FINE_R)))
 
     def bias_and_sigma(self, tilt_px: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """The mean and std of each beacon's column error at its edge tilt (px; one per beacon)."""
@@ -129,21 +159,20 @@ class CentroidErrorField:
     """One run's error field: :meth:`column_error` maps each beacon's (u, r, tilt) to its column error."""
 
     model: CentroidErrorModel
-    values: FloatArray  # (beacons, CELLS_U, CELLS_R) standard normals
+    values: FloatArray  # (beacons, CELLS_U, CELLS_R) standard normals: the coarse lattice
+    fine: FloatArray  # (beacons, FINE_U, FINE_R) standard normals: the fine lattice
 
     def unit_field(self, u_px: ArrayLike, r_px: ArrayLike) -> FloatArray:
-        """``F_b(u, r)`` for beacon b = 0, 1, … (one (u, r) per beacon): unit variance at every point."""
+        """``F_b(u, r)`` for beacon b = 0, 1, … (one (u, r) per beacon): unit variance at every point — the
+        coarse lattice's value noise plus, with the variance share ``fine_share``, the fine one's."""
         u = np.asarray(u_px, dtype=np.float64)
         r = np.asarray(r_px, dtype=np.float64)
-        b = np.arange(len(u))
-        su, sr = np.mod(u, 1.0) * CELLS_U, np.mod(r, 1.0) * CELLS_R
-        i0, j0 = np.floor(su).astype(np.int64) % CELLS_U, np.floor(sr).astype(np.int64) % CELLS_R
-        i1, j1 = (i0 + 1) % CELLS_U, (j0 + 1) % CELLS_R
-        wu, wr = _smoothstep(su - np.floor(su)), _smoothstep(sr - np.floor(sr))
-        w00, w10, w01, w11 = (1 - wu) * (1 - wr), wu * (1 - wr), (1 - wu) * wr, wu * wr
-        g = self.values
-        num = w00 * g[b, i0, j0] + w10 * g[b, i1, j0] + w01 * g[b, i0, j1] + w11 * g[b, i1, j1]
-        return np.asarray(num / np.sqrt(w00**2 + w10**2 + w01**2 + w11**2), dtype=np.float64)
+        share = self.model.fine_share
+        coarse = _value_noise(self.values, u, r)
+        if share == 0:
+            return coarse
+        return np.asarray(math.sqrt(1.0 - share) * coarse + math.sqrt(share) * _value_noise(self.fine, u, r),
+                          dtype=np.float64)  # fmt: skip
 
     def column_error(self, u_px: ArrayLike, r_px: ArrayLike, tilt_px: ArrayLike, rng: np.random.Generator
                      ) -> FloatArray:  # fmt: skip

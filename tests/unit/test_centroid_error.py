@@ -35,6 +35,24 @@ def test_the_unit_field_has_unit_variance_everywhere_and_is_periodic_in_u_and_r(
     assert not np.allclose(a, f.unit_field([3.3 + 0.5 / CELLS_U, 100.7, 400.1], [5.2, 8.9, 20.05]))
 
 
+def test_the_fine_lattice_makes_the_error_decorrelate_within_a_twentieth_of_a_pixel() -> None:
+    def corr_after(model: CentroidErrorModel, d: float) -> float:
+        rng = np.random.default_rng(2)
+        a, b = [], []
+        for f in _fields(3000, seed=5, model=model):
+            u, r = rng.uniform(0, 50, 3), rng.uniform(5, 20, 3)
+            a.append(f.unit_field(u, r))
+            b.append(f.unit_field(u + d, r))
+        return float(np.corrcoef(np.ravel(a), np.ravel(b))[0, 1])
+
+    one = CentroidErrorModel(fine_share=0.0)
+    mixed = CentroidErrorModel()
+    assert corr_after(one, 0.05) > 0.9 > 0.88 > corr_after(mixed, 0.05) > 0.75  # measured on frames: 0.79
+    assert abs(corr_after(one, 1.0) - 1.0) < 1e-9 and abs(corr_after(mixed, 1.0) - 1.0) < 1e-9  # still 1-px periodic
+    with pytest.raises(ValueError, match="fine_share"):
+        CentroidErrorModel(fine_share=1.5)
+
+
 def test_a_leaning_beacon_has_a_smaller_error_than_an_upright_one_and_each_beacon_has_its_own() -> None:
     m = CentroidErrorModel()
     b0, s0 = m.bias_and_sigma([0.0, 0.0, 0.0])
