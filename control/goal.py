@@ -50,7 +50,7 @@ class GoalSettings:
     sigma: SigmaName
     sigma_order: int
     controller: ControllerName = "paper"
-    plan_margin_rad: float = 0.01
+    plan_margin_rad: float = 0.02
     plan_resolution_m: float = 0.04
     plan_zigzag_leg_m: float = 0.0
 

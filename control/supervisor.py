@@ -149,7 +149,7 @@ class SupervisorParams:
     # that finds no path is retried and does not count).
     track: pt.TrackParams = field(default_factory=pt.TrackParams)
     track_horizon_s: float = 0.15  # about the legs' lag and one control period: the next step checks again
-    track_view_margin_rad: float = 0.005  # walking, turn so the bearings that far ahead stay this far inside Q
+    track_view_margin_rad: float = 0.015  # walking, turn so the bearings that far ahead stay this far inside Q
     track_max_plans: int = 3
     track_replan_s: float = 2.0
     track_max_segments: int = 120  # a path of more rotate/walk pieces (cusps near the landmark) is left to f̂₂

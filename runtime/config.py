@@ -383,7 +383,7 @@ class SupervisorSection(_Section, frozen=True):
         "shortest: follow the shortest visible path (docs/short_controller.md); paper: the hybrid controller of §IV"
     )] = "shortest"
     plan_margin_rad: Annotated[float, Meta(ge=0, le=0.3), knob(
-        "shortest: plan inside Q shrunk by this (beacons this far inside the FOV limits)")] = 0.01
+        "shortest: plan inside Q shrunk by this (beacons this far inside the FOV limits)")] = 0.02
     plan_resolution_m: Annotated[float, Meta(ge=0.01, le=0.2), knob(
         "shortest: lattice spacing of the planner (about 1 s to plan a goal)")] = 0.04
     plan_zigzag_leg_m: Annotated[float, Meta(ge=0, le=2), knob(
@@ -391,7 +391,7 @@ class SupervisorSection(_Section, frozen=True):
     track_max_segments: Annotated[int, Meta(ge=1, le=1000), knob(
         "shortest: a planned path of more rotate/walk pieces than this is left to the paper's controller")] = 120
     track_view_margin_rad: Annotated[float, Meta(ge=0, le=0.3), knob(
-        "shortest: walking, turn so the bearings 0.15 s ahead stay this far inside the FOV limits")] = 0.005
+        "shortest: walking, turn so the bearings 0.15 s ahead stay this far inside the FOV limits")] = 0.015
     nav_k: Annotated[int, Meta(ge=1, le=8), knob("navigation function exponent k (§II-B)")] = 1
     nav_kappa: Annotated[Positive, knob(
         "kappa of phi = phibar / (kappa + phibar); 1000 puts the workspace around phi ~ 0.5")] = 1000.0
