@@ -93,6 +93,11 @@ class SupervisorParams:
     min_dwell_f1_s: float = 2.0  # F1 lasts at least this long before going back to F2
     flip_confirm: int = 2  # consecutive samples with σ of the other sign before F2 → F1
     emergency_stop_s: float = 0.5  # stand still this long before rotating in place
+    # A fresh frame the vision refuses (the landmark not usable: a blob's quantised shape read as an occlusion,
+    # a beacon merged for a frame) within refusal_hold_s of the last accepted one: hold still (HOLD) and resume
+    # the state the robot was in when frames are accepted again; only a longer refusal is an emergency. 0: off
+    # (the paper: any frame without the landmark stops the robot and starts the search).
+    refusal_hold_s: float = 0.0
     emergency_turn_radps: float = 0.4  # rotation rate while searching for the landmark
     slow_below_phi: float = 1e-3  # use the slowest gait below this level of φ
     # Near the field-of-view limits of φ (the edge of Q) the discrete gaits and the latency carry the robot over
@@ -165,7 +170,8 @@ class SupervisorParams:
         if not self.emergency_turn_radps > 0:
             raise ControlError(f"emergency_turn_radps must be > 0, got {self.emergency_turn_radps}")
         check_numbers(self, nonnegative=("edge_slow_rad", "edge_guard_rad", "actuation_lag_s", "settle_dwell_s",
-                                         "search_margin_rad", "track_view_margin_rad"), error=ControlError)  # fmt: skip
+                                         "search_margin_rad", "track_view_margin_rad", "refusal_hold_s"),
+                      error=ControlError)  # fmt: skip
         if not 0 < self.pose_filter_gain <= 1:
             raise ControlError(f"pose_filter_gain must lie in (0, 1], got {self.pose_filter_gain}")
         if not self.pose_filter_max_gap_s > 0:
@@ -363,6 +369,7 @@ class Supervisor:
         self._sent: list[tuple[float, float, float]] = []  # (t_s, forward m/s, turn rad/s) actually commanded
         self._qf: tuple[float, float, float] | None = None  # filtered pose at frame time _qf_t
         self._qf_t = 0.0
+        self._seen_t: float | None = None  # when the last frame with the landmark was used (refusal_hold_s)
         self._search = _Search()
 
     @property
@@ -377,6 +384,7 @@ class Supervisor:
         self.nav, self.sigma, self.planner = nav, sigma, planner
         self._m = _Memory(state=State.F2, entered_s=t_s, sigma_sign=0.0)
         self._qf = None
+        self._seen_t = None
         self._search = _Search()
 
     def set_planner(self, planner: Planner | None) -> None:
@@ -729,6 +737,14 @@ class Supervisor:
         s.last_t_s, s.last_cmd, s.last_state = t, (d.forward_mps, d.turn_radps), d.state
         return d
 
+    def _refusal_held(self, m: _Memory, t: float) -> bool:
+        """A refused frame to hold through (see ``refusal_hold_s``): the last accepted one at most that long ago,
+        while servoing (not searching: the search has its own reading of what is seen)."""
+        hold = self.params.refusal_hold_s
+        state = m.resume if m.state == State.HOLD else m.state
+        return (hold > 0 and self._seen_t is not None and t - self._seen_t <= hold
+                and state in (*MOVING, State.TRACK, State.FINE, State.SETTLE))  # fmt: skip
+
     def _seen(self, obs: Observation) -> tuple[float | None, float | None, float | None]:
         """Per-beacon bearings of the observation: ``seen``, else those the measured pose implies."""
         if obs.seen is not None:
@@ -756,6 +772,12 @@ class Supervisor:
             if m.state != State.HOLD:
                 self._go(State.HOLD, t, resume=m.state)
             return self._stop(State.HOLD, "no fresh pose estimate")
+        if obs.visible and obs.q is not None:
+            self._seen_t = t
+        elif self._refusal_held(m, t):
+            if m.state != State.HOLD:
+                self._go(State.HOLD, t, resume=m.state)
+            return self._stop(State.HOLD, "the vision refused this frame: holding")
         if m.state == State.HOLD:
             self._go(m.resume, t)
             m = self._m

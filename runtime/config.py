@@ -402,6 +402,9 @@ class SupervisorSection(_Section, frozen=True):
     emergency_turn_radps: Annotated[Positive, knob(
         "§IV-A.3: rotate in place at this rate while the beacons are lost")] = 0.3
     emergency_after_s: Annotated[Seconds, knob("beacons lost for this long → emergency search")] = 0.5
+    refusal_hold_s: Annotated[float, Meta(ge=0, le=2), knob(
+        "a frame the vision refuses this soon after an accepted one: hold still, then resume (no emergency); 0: off"
+    )] = 0.1
     edge_slow_rad: Annotated[NonNegative, knob(
         "a beacon this close to a field-of-view limit of phi → slowest gait ...")] = 0.04
     edge_turn_radps: Annotated[Positive, knob("... and at most this turn rate")] = 0.3

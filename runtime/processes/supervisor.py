@@ -82,7 +82,7 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
                      "edge_guard_rad", "actuation_lag_s", "settle_dwell_s", "pose_filter_gain", "sweep_turn_radps",
                      "search_max_turn_rad", "search_margin_rad", "recover_speed_mps", "recover_max_distance_m",
                      "recover_timeout_s", "sidestep_trigger_rad", "track_max_segments", "track_view_margin_rad",
-                     "sidestep_max_m", "sidestep_max_uses"),
+                     "sidestep_max_m", "sidestep_max_uses", "refusal_hold_s"),
         min_dwell_f1_s=s.f1_timeout_s,
         emergency_stop_s=s.emergency_after_s,
         recover_turn_radps=min(s.recover_turn_radps, cfg.gait.max_turn_radps),

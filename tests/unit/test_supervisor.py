@@ -98,6 +98,31 @@ def test_stale_input_holds_and_resumes() -> None:
     assert sup.step(observe(q, 0.2)).state == State.F2
 
 
+def test_a_refused_frame_just_after_accepted_ones_is_a_hold_not_an_emergency() -> None:
+    """With refusal_hold_s, one frame without the landmark (the vision refused it) stops the robot for that frame
+    and the state it was in resumes; a refusal that lasts longer than refusal_hold_s is the emergency, as
+    without it (refusal_hold_s = 0: the paper's behaviour, an emergency at once)."""
+    sup = Supervisor(None, None, SupervisorParams(refusal_hold_s=0.15))
+    sup.set_goal(NAV, SIGMA, 0.0)
+    q = np.array([0.3, -3.2, 0.0])
+    states = []
+    for k in range(12):
+        refused = k in (3, 7, 8, 9)  # one refused frame, then three in a row (0.3 s > 0.15 s)
+        d = sup.step(observe(q, k * DT, occluded=refused))
+        states.append(d.state)
+        q = move(q, d.forward_mps, d.turn_radps)
+    assert states[:3] == [State.F2] * 3 and states[3] == State.HOLD and states[4] == State.F2
+    assert states[7] == State.HOLD and states[8] == State.EMERGENCY_STOP  # 0.2 s after the last accepted frame
+    assert states[10] == State.F2  # seen again after the emergency: restart on f̄₂
+    assert sup.search_report().search_s > 0
+    paper = make()  # refusal_hold_s = 0
+    q = np.array([0.3, -3.2, 0.0])
+    paper.step(observe(q, 0.0))
+    assert paper.step(observe(q, 0.1, occluded=True)).state == State.EMERGENCY_STOP
+    with pytest.raises(ControlError, match="refusal_hold_s"):
+        SupervisorParams(refusal_hold_s=-0.1)
+
+
 def test_no_goal_means_stop() -> None:
     sup = Supervisor(None, None, SupervisorParams())
     d = sup.step(observe(np.array([0.0, -2.0, 0.0]), 0.0))
