@@ -472,7 +472,7 @@ class BeaconPipeline:
         views: list[tuple[int, int, int, int, int, int]] = []
         for c, (r, col, gy0, gx0, bh, bw) in zip((1, 2, 3), blocks, strict=True):
             x0, y0 = max(0, gx0), max(0, gy0)
-            x1, y1 = min(fw, gx0 + bw), min(fh, gy0 + bh)
+            x1, y1 = max(x0, min(fw, gx0 + bw)), max(y0, min(fh, gy0 + bh))  # empty if wholly outside the frame
             r0, c0 = r + y0 - gy0, col + x0 - gx0
             crops[r0:r0 + y1 - y0, c0:c0 + x1 - x0] = frame[y0:y1, x0:x1]
             if (x0, y0, x1, y1) != (gx0, gy0, gx0 + bw, gy0 + bh):  # the block leaves the frame: clip it

@@ -384,11 +384,15 @@ def test_the_batched_refinement_is_the_per_beacon_one(pipe: BeaconPipeline, walk
     for frame in walk[100::20]:
         blobs = extract_blobs(bgr.classify(downsample(frame, 2)), 3, 10)[:3]
         assert len(blobs) == 3
-        for dx, dy in ((0, 0), (-blobs[0].bbox[0], -blobs[0].bbox[1])):  # then b1 moved to the corner
-            moved = [Blob(b.cls, b.area, b.centroid, (b.bbox[0] + dx, b.bbox[1] + dy, *b.bbox[2:]),
-                          b.class_counts, b.mask) for b in blobs]
+        for dx, dy in ((0, 0), (-blobs[0].bbox[0], -blobs[0].bbox[1])):  # then the first blob moved to the corner
+            moved = [Blob(b.cls, b.area, b.centroid, (b.bbox[0] + dx * (i == 0), b.bbox[1] + dy * (i == 0),
+                          *b.bbox[2:]), b.class_counts, b.mask) for i, b in enumerate(blobs)]  # fmt: skip
             assert pipe._refine(frame, moved, 2) == [previous._previous_refine(frame, b, c, 2)
                                                      for c, b in zip((1, 2, 3), moved, strict=True)]
+        # a neighbourhood wholly outside the frame (the previous code failed on it; never passed in use): None
+        gone = [Blob(b.cls, b.area, b.centroid, (-b.bbox[2] - 5, b.bbox[1], *b.bbox[2:]), b.class_counts, b.mask)
+                if i == 1 else b for i, b in enumerate(blobs)]  # fmt: skip
+        assert pipe._refine(frame, gone, 2)[1] is None
         one = BeaconPipeline(pipe.calibration, pipe.colors, dataclasses.replace(pipe.config, downsample=1))
         full = extract_blobs(bgr.classify(frame), 3, 40)[:3]
         assert one._refine(frame, full, 1) == [previous._previous_refine(frame, b, c, 1)
