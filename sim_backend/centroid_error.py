@@ -30,14 +30,14 @@ normal values on a ``CELLS_U × CELLS_R`` lattice, interpolated with smoothstep 
 root of the weights' squares so that the variance is one everywhere, plus (variance share ``fine_share``, 0.2)
 the same on a ``FINE_U × FINE_R`` lattice: the measured correlation falls to 0.8 within 0.05 px of column,
 faster than one lattice can while keeping 0.24 at 0.25 px (one 4 × 5 lattice gives 0.94 / 0.21; the mixture
-0.83 / 0.17). That part matters at the end of a run: walking slowly towards the goal, a beacon moves by ~0.03
-px a frame, and the faster the error decorrelates the more of it the fine approach's averaging removes (one
-lattice left the final error 0.07 cm above the pixel level's on 300 starts). ``white`` is a fresh N(0, noise²)
-per frame; ``bias_b`` and ``sigma_b`` are per beacon (fitted for the default landmark's colours: another
-landmark should re-run the bench). The three beacons' errors are independent (measured cross-correlations ≤
-0.04 near the goal). The row error (``dv``) is not modelled: through the roll correction (eq. 57) it moves the
-bearings by far less than ``du`` does (the bench shows the bearing error is the column error over the focal
-length).
+0.83 / 0.17). It should matter at the end of a run (walking slowly towards the goal, a beacon moves by ~0.03
+px a frame, and the faster the error decorrelates the more of it the fine approach's averaging removes), but
+over 300 campaign starts it changed the final error by −0.002 ± 0.016 cm (docs/results/model-agreement).
+``white`` is a fresh N(0, noise²) per frame; ``bias_b`` and ``sigma_b`` are per beacon (fitted for the default
+landmark's colours: another landmark should re-run the bench). The three beacons' errors are independent
+(measured cross-correlations ≤ 0.04 near the goal). The row error (``dv``) is not modelled: through the roll
+correction (eq. 57) it moves the bearings by far less than ``du`` does (the bench shows the bearing error is
+the column error over the focal length).
 """
 
 from __future__ import annotations
