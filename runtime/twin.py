@@ -186,7 +186,11 @@ class BearingsCamera:
         rng: np.random.Generator,
     ) -> BearingResult:
         """What the pipeline would report at ``pose``; ``noise_rad``: an extra Gaussian error on each bearing."""
-        pts, depth9 = self.camera.project_world(self._points_w, pose, roll_rad, pitch_rad)
+        world = self._points_w
+        if self.field is not None:  # and the points the blob's silhouette is bounded by, in the same projection
+            cam_xy = self.camera.camera_position_world(np.asarray(pose, dtype=np.float64))
+            world = np.vstack([world, silhouette_centre_points(cam_xy, self.beacons_w, self.radius_m)])
+        pts, depth9 = self.camera.project_world(world, pose, roll_rad, pitch_rad)
         px, depth = pts[:3], depth9[:3]
         tilt = np.abs(pts[3:6, 0] - pts[6:9, 0])  # the beacon's axis, top against bottom of its blob (px)
         w, h = self.camera.size
@@ -197,9 +201,7 @@ class BearingsCamera:
         cents = np.where(inside[:, None], px, np.nan)
         if self.field is not None and inside.any():
             # the blob's centre is its silhouette's, outwards of the axis (sim_backend.centroid_error, item 1)
-            cam_xy = self.camera.camera_position_world(np.asarray(pose, dtype=np.float64))
-            edges = self.camera.project_world(silhouette_centre_points(cam_xy, self.beacons_w, self.radius_m),
-                                              pose, roll_rad, pitch_rad)[0][:, 0]  # fmt: skip
+            edges = pts[9:, 0]
             mid = 0.5 * (edges[0::2] + edges[1::2])
             cents[:, 0] = np.where(np.isfinite(mid), mid, cents[:, 0])
             ok = inside & np.isfinite(tilt)
