@@ -206,7 +206,13 @@ class SupervisorCore:
         """Remember a bearings message (for snapshots and for which side the beacons were last seen)."""
         with self._lock:
             self._bearings.append(bearings)
-            if self._latest_bearings is None or bearings.frame_stamp_ns >= self._latest_bearings.frame_stamp_ns:
+            # only a report of what a frame shows: the vision's STALE_FRAME (no fresh frame) names the last
+            # frame it had, and taken as that frame's content it read as "no beacon in the image" — a loaded
+            # machine's search then swept the wrong way
+            shows_frame = bearings.status == STATUS_OK or bearings.status in LANDMARK_NOT_SEEN
+            if shows_frame and (
+                self._latest_bearings is None or bearings.frame_stamp_ns >= self._latest_bearings.frame_stamp_ns
+            ):
                 self._latest_bearings = bearings
             self._bearings_seq = bearings.seq
             seen = [z for z in (bearings.zeta or bearings.seen_zeta) if z is not None]

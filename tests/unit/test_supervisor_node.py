@@ -336,6 +336,23 @@ def test_one_beacon_seen_on_the_left_edge_turns_right_towards_the_others() -> No
     ControllerState(**header(), **step.state)  # a valid message
 
 
+def test_a_stale_frame_report_does_not_hide_the_beacons_the_last_frame_showed() -> None:
+    """A loaded machine: after the frame that shows b1 near the right edge (the others to its right), the vision
+    says STALE_FRAME (no fresh frame) naming that same frame. The search must still turn right — not read the
+    report as "no beacon in the image" and sweep the way the beacons were seen long ago (left)."""
+    core = sup.core_for(CFG)
+    core.set_plan(sup.plan_for(CFG, pose=GOAL))
+    core.add_bearings(bearings_msg((2.05, 1.80, 1.60), T0 - 10**9))  # long ago, on the left
+    step = None
+    for k in range(30):
+        t = T0 + int(k / 30 * 1e9)
+        core.add_bearings(partial_bearings((math.pi / 2 - 0.465, None, None), t, seq=k))
+        core.add_bearings(Bearings(**header(k, t), status="STALE_FRAME", frame_seq=k, frame_stamp_ns=t))
+        step = core.step(pose_msg(None, t, status="MISSING_BEACON", seq=k), t)
+    assert step is not None and step.state["mode"] == "emergency_rotate"
+    assert step.state["tried"][0] == "BEACONS_RIGHT" and step.command["turn_radps"] < 0, step.state
+
+
 def test_a_visible_pose_beyond_the_range_barrier_walks_forwards_not_spins() -> None:
     core = sup.core_for(CFG)
     core.set_plan(sup.plan_for(CFG, pose=GOAL))
