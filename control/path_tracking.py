@@ -4,10 +4,13 @@ The shortest visible path of the planar objective (``control.shortest_path``) is
 place and straight translations along the heading (forwards or backwards: a unicycle moves only along its
 heading). :func:`segments` turns its dense poses into that sequence; :func:`command` follows it:
 
-* **rotate** to the segment's heading at up to ``turn_radps`` (proportional to the error), until within
-  ``rotate_tol_rad``; a rotation of at most ``walk_through_rad`` between two walks is not stopped for: the
-  lattice's heading steps make many such small rotations, which the next walk's steering takes up;
-* **walk** along the segment's line at ``speed_mps`` (``slow_mps`` for the last ``slow_within_m``), steering
+* **rotate** to the segment's heading at up to ``rotate_radps`` (proportional to the error), until within
+  ``rotate_tol_rad`` (``rotate_exit_rad`` when a walk follows: its steering takes up the rest); a rotation
+  of at most ``walk_through_rad`` between two walks is not stopped for: the lattice's heading steps make
+  many such small rotations, which the next walk's steering takes up;
+* **walk** along the segment's line at ``speed_mps`` (``slow_mps`` for the last ``slow_within_m`` of the
+  path's last walk, or of every walk with ``slow_every_walk``: an intermediate walk that ends at full speed
+  coasts a few cm past its end, which the next segment's progress and steering absorb), steering
   towards the line: the desired heading is the segment's plus sign(v)·atan(k_y·e_y) (e_y the distance to the
   right of the line, at most ``max_steer_rad``), and ω = k_θ × its error — so a sideways slip leaves only an
   offset of tan(slip angle)/k_y — until the progress along the segment reaches its length.
@@ -57,11 +60,14 @@ class TrackParams:
     speed_mps: float = 0.3
     slow_mps: float = 0.1
     slow_within_m: float = 0.04
-    turn_radps: float = 0.6
+    turn_radps: float = 0.6  # while walking
+    rotate_radps: float = 0.6  # rotating in place
     k_heading: float = 4.0  # 1/s
     k_cross: float = 3.0  # 1/m: steer atan(k·e_y) towards the line …
     max_steer_rad: float = 0.2  # … at most this far off the segment's heading
     rotate_tol_rad: float = 0.02
+    rotate_exit_rad: float = 0.02  # a rotation followed by a walk ends this close to its heading (≥ rotate_tol_rad)
+    slow_every_walk: bool = True  # False: slow down only at the end of the path's last walk
     walk_through_rad: float = 0.08  # a rotation smaller than this between two walks is steered while walking
     min_turn_radps: float = 0.05
     max_cross_m: float = 0.35  # the pose estimate scatters by several cm a few metres from the landmark
@@ -74,7 +80,10 @@ class TrackParams:
         check_numbers(self, nonnegative=("walk_through_rad",), error=ControlError,
                       positive=("speed_mps", "slow_mps", "turn_radps", "k_heading", "k_cross", "max_steer_rad",
                                 "rotate_tol_rad", "max_cross_m", "max_heading_rad", "patience_s", "min_turn_radps",
-                                "min_segment_m", "min_rotation_rad"))  # fmt: skip
+                                "min_segment_m", "min_rotation_rad", "rotate_radps", "rotate_exit_rad"))  # fmt: skip
+        if self.rotate_exit_rad < self.rotate_tol_rad:
+            raise ControlError(f"rotate_exit_rad ({self.rotate_exit_rad}) must be ≥ rotate_tol_rad "
+                               f"({self.rotate_tol_rad})")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -168,12 +177,15 @@ def command(plan: Plan, q: tuple[float, float, float], t_s: float, params: Track
                 and not plan.segments[plan.index + 1].rotation
                 and abs(float(wrap_angle(seg.heading - before.heading))) <= params.walk_through_rad
             )
-            if abs(err) <= params.rotate_tol_rad or between_walks:
+            walk_next = plan.index + 1 < len(plan.segments) and not plan.segments[plan.index + 1].rotation
+            tol = params.rotate_exit_rad if walk_next else params.rotate_tol_rad
+            if abs(err) <= tol or between_walks:
                 plan = replace(plan, index=plan.index + 1, segment_started_s=None)
                 continue
-            if elapsed > abs(err) / params.turn_radps + params.patience_s:
+            if elapsed > abs(err) / params.rotate_radps + params.patience_s:
                 return plan, 0.0, 0.0, Status.LOST, f"rotation to {seg.heading:.3f} rad not finished in {elapsed:.1f} s"
-            w = float(np.clip(params.k_heading * min(max(err, lo), hi), -params.turn_radps, params.turn_radps))
+            cap = params.rotate_radps
+            w = float(np.clip(params.k_heading * min(max(err, lo), hi), -cap, cap))
             if abs(w) < params.min_turn_radps:
                 w = math.copysign(params.min_turn_radps, w)  # a gait turn slower than this barely moves
             return plan, 0.0, w, Status.TRACKING, f"track: rotating to segment {plan.index + 1}/{len(plan.segments)}"
@@ -192,7 +204,8 @@ def command(plan: Plan, q: tuple[float, float, float], t_s: float, params: Track
             return plan, 0.0, 0.0, Status.LOST, f"{abs(err):.3f} rad off segment {plan.index + 1}'s heading"
         if elapsed > abs(seg.length_m) / params.slow_mps + params.patience_s:
             return plan, 0.0, 0.0, Status.LOST, f"segment {plan.index + 1} not walked in {elapsed:.1f} s"
-        speed = params.slow_mps if remaining < params.slow_within_m else params.speed_mps
+        last_walk = params.slow_every_walk or not any(not g.rotation for g in plan.segments[plan.index + 1:])
+        speed = params.slow_mps if remaining < params.slow_within_m and last_walk else params.speed_mps
         v = direction * speed
         # steer towards the line: right of it (cross > 0) walking forwards, head left of the segment's heading
         # (backwards: right), by atan(k_y·e_y) up to max_steer_rad; a sideways slip then leaves an offset of

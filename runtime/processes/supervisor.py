@@ -99,6 +99,9 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
             speed_mps=max(forward_speeds(cfg.gait)),
             slow_mps=min(forward_speeds(cfg.gait)),
             turn_radps=min(s.edge_turn_radps, cfg.gait.max_turn_radps),
+            rotate_radps=min(s.track_rotate_radps, cfg.gait.max_turn_radps),
+            rotate_exit_rad=s.track_rotate_exit_rad,
+            slow_every_walk=s.track_slow_every_walk,
         ),
         experimental=experimental,
     )

@@ -97,3 +97,36 @@ def test_bad_parameters_are_refused() -> None:
         pt.TrackParams(walk_through_rad=-0.1)
     with pytest.raises(pt.ControlError, match=r"\(N, 3\)"):
         pt.segments(np.zeros((3, 2)))
+
+
+def test_slowing_at_the_end_of_every_walk_or_only_the_last() -> None:
+    """Near the end of an intermediate walk: the slow gait with ``slow_every_walk``, full speed without it; the
+    path's last walk slows down either way."""
+    plan = pt.plan(dense(("walk", 0.5), ("rot", 0.4), ("walk", 0.5)))
+    near_end = (0.0, 0.5 - P.slow_within_m / 2, 0.0)
+    _, v_every, *_ = pt.command(plan, near_end, 0.0, P)
+    lean = pt.TrackParams(slow_every_walk=False)
+    _, v_last, *_ = pt.command(plan, near_end, 0.0, lean)
+    assert v_every == pytest.approx(P.slow_mps) and v_last == pytest.approx(P.speed_mps)
+    single = pt.plan(dense(("walk", 0.5)))
+    _, v_final, *_ = pt.command(single, near_end, 0.0, lean)
+    assert v_final == pytest.approx(P.slow_mps)
+
+
+def test_a_rotation_before_a_walk_ends_at_rotate_exit_rad_and_runs_at_rotate_radps() -> None:
+    path = dense(("rot", 0.4), ("walk", 0.5))
+    quick = pt.TrackParams(rotate_exit_rad=0.05, rotate_radps=0.5, turn_radps=0.2)
+    _, v, w, _, why = pt.command(pt.plan(path), (0.0, 0.0, 0.0), 0.0, quick)
+    assert v == 0.0 and w == pytest.approx(0.5) and "rotating" in why  # the rotation cap, not the walk's
+    # 0.03 rad short of the heading: with the default tolerance still rotating, with 0.05 already walking
+    _, v_default, *_ = pt.command(pt.plan(path), (0.0, 0.0, 0.37), 0.0, P)
+    _, v_quick, *_ = pt.command(pt.plan(path), (0.0, 0.0, 0.37), 0.0, quick)
+    assert v_default == 0.0 and v_quick > 0
+    # the goal's own heading (a final rotation) keeps the tight tolerance
+    final = dense(("walk", 0.5), ("rot", 0.4))
+    plan = pt.plan(final)
+    plan, *_ = pt.command(plan, (0.0, 0.5, 0.0), 0.0, quick)  # the walk is done: on to the rotation
+    _, v_end, w_end, status, _ = pt.command(plan, (0.0, 0.5, 0.37), 0.1, quick)
+    assert status is pt.Status.TRACKING and v_end == 0.0 and w_end > 0
+    with pytest.raises(pt.ControlError, match="rotate_exit_rad"):
+        pt.TrackParams(rotate_exit_rad=0.01)
