@@ -36,6 +36,48 @@ class GoalRefusedError(ValueError):
 
 
 @dataclass(frozen=True)
+class WholeBeacons:
+    """Where every beacon's whole height is in the image: the planner's extra constraint on Q.
+
+    Q bounds the bearings (left and right) and the distance to the middle beacon, not how near the robot comes to
+    an outer one; within ~0.6 m of it the beacon's nearest rim reaches past the top or bottom of the image, and the
+    vision refuses the frame (``AT_IMAGE_EDGE``), frame after frame. A beacon at horizontal distance d from the
+    optical centre and bearing β off the optical axis has its near rim at depth Z ≈ d·cos β − r; its top (``top_m``
+    above the optical centre) is in the image while atan(top / Z) ≤ ``up_rad`` − ``margin_rad`` (``up_rad``: the
+    angle from the optical axis to the image's first row, plus the mount's pitch), its bottom (``bottom_m``
+    below) likewise with ``down_rad``. ``margin_rad`` leaves room for the gait's pitch. Pure."""
+
+    top_m: float
+    bottom_m: float
+    up_rad: float
+    down_rad: float
+    radius_m: float
+    margin_rad: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("top_m", "bottom_m", "up_rad", "down_rad", "radius_m", "margin_rad"):
+            if not np.isfinite(getattr(self, name)):
+                raise ControlError(f"WholeBeacons.{name} must be finite, got {getattr(self, name)}")
+        if min(self.up_rad, self.down_rad) - self.margin_rad <= 0:
+            raise ControlError(f"WholeBeacons: the margin {self.margin_rad} rad leaves no room above or below the "
+                               f"optical axis ({self.up_rad:.3f} / {self.down_rad:.3f} rad)")  # fmt: skip
+
+    def ok(self, q: FloatArray, landmark: Landmark) -> NDArray[np.bool_]:
+        """Per pose (N, 3): every beacon's near rim, top to bottom, is inside the image with the margin."""
+        qq = np.atleast_2d(np.asarray(q, dtype=float))
+        z = np.atleast_2d(camera_map(qq, landmark))  # ζ (rad); π/2 is the optical axis
+        d = np.hypot(landmark.beacons[None, :, 0] - qq[:, :1], landmark.beacons[None, :, 1] - qq[:, 1:2])
+        depth = d * np.cos(z - np.pi / 2) - self.radius_m
+        fits = depth > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.top_m > 0:
+                fits &= self.top_m <= depth * np.tan(self.up_rad - self.margin_rad)
+            if self.bottom_m > 0:
+                fits &= self.bottom_m <= depth * np.tan(self.down_rad - self.margin_rad)
+        return np.asarray(fits.all(axis=1), dtype=bool)
+
+
+@dataclass(frozen=True)
 class GoalSettings:
     """What goal planning needs: the landmark (eq. 1), Q's half field of view (rad; the lens's minus a margin)
     and range barrier distance (m), φ's exponent k and squashing κ (eq. 8), σ (§III-F) with its order, and the
@@ -53,6 +95,8 @@ class GoalSettings:
     plan_margin_rad: float = 0.02
     plan_resolution_m: float = 0.04
     plan_zigzag_leg_m: float = 0.0
+    whole_beacons: WholeBeacons | None = None
+    """Plan only where every beacon's whole height is in the image (None: Q alone)."""
 
 
 @dataclass(frozen=True)
@@ -153,7 +197,8 @@ def add_paths(plan: GoalPlan, settings: GoalSettings) -> GoalPlan:
 
 def path_field(settings: GoalSettings, nav: ThreeBeaconNavigation) -> ShortestPathField:
     """The shortest visible paths to ``nav``'s goal inside Q shrunk by ``plan_margin_rad`` (the outermost
-    beacons that far inside the field-of-view limits, ζ₁ − ζ₃ half that above the range barrier), so that a
+    beacons that far inside the field-of-view limits, ζ₁ − ζ₃ half that above the range barrier; and, with
+    ``whole_beacons``, every beacon's whole height in the image), so that a
     tracked path keeps a margin for the pose's noise and the gaits' overshoot. Cached per goal and settings
     (about a second to build on a 2-core machine at 4 cm): the supervisor, the twin and replay build it the same
     way, deterministically."""
@@ -168,6 +213,8 @@ def _path_field(settings: GoalSettings, zeta_goal: tuple[float, float, float]) -
     def inside(q: FloatArray) -> NDArray[np.bool_]:
         z = np.atleast_2d(camera_map(q, nav.landmark))
         margin = (nav.zeta_max - z[:, 0] > m) & (z[:, 2] - nav.zeta_min > m) & (z[:, 0] - z[:, 2] - nav.zeta_d > m / 2)
+        if settings.whole_beacons is not None:
+            margin &= settings.whole_beacons.ok(q, nav.landmark)
         return np.asarray(nav.inside(q), dtype=bool) & margin
 
     # shortcuts over at most 12 vertices: the same paths from the pixel campaign's 40 frontal and lateral starts

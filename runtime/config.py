@@ -388,6 +388,11 @@ class SupervisorSection(_Section, frozen=True):
         "shortest: lattice spacing of the planner (about 1 s to plan a goal)")] = 0.04
     plan_zigzag_leg_m: Annotated[float, Meta(ge=0, le=2), knob(
         "shortest: also plan the zigzag near the shortest length (control.zigzag), legs up to this; 0: off")] = 0.0
+    plan_whole_beacons: Annotated[bool, knob(
+        "shortest: plan only where every beacon's whole height is in the image (near an outer beacon the vision "
+        "refuses the frame: AT_IMAGE_EDGE)")] = True
+    plan_vertical_margin_rad: Annotated[float, Meta(ge=0, le=0.3), knob(
+        "shortest: ... with this much pitch to spare above and below")] = 0.05
     track_max_segments: Annotated[int, Meta(ge=1, le=1000), knob(
         "shortest: a planned path of more rotate/walk pieces than this is left to the paper's controller")] = 120
     track_view_margin_rad: Annotated[float, Meta(ge=0, le=0.3), knob(

@@ -158,7 +158,8 @@ class BearingsCamera:
 
     Per beacon the projection of its centre (the camera model, with the pose's pitch and roll) and its
     radius in pixels. A beacon whose centre leaves the image is not found (MISSING_BEACON, with the others'
-    bearings in ``seen_zeta``); one whose blob touches the border: AT_IMAGE_EDGE; blobs closer than
+    bearings in ``seen_zeta``); one whose blob touches the border — its sides, or (near the beacon) the top or
+    bottom row reached by its near rim — AT_IMAGE_EDGE; blobs closer than
     ``min_gap_px``: MERGED; beacons out of order: OUT_OF_ORDER; else OK. The centroids carry the run's
     centroid error (``field``, :mod:`sim_backend.centroid_error`) and are turned into bearings by the
     pipeline's own functions with the pipeline's calibration (``vision.bearings``: undistortion, the roll
@@ -172,6 +173,7 @@ class BearingsCamera:
         self.radius_m = cfg.landmark.beacon_radius_m
         up = np.array([0.0, 0.0, cfg.landmark.beacon_height_m])  # the rendered cylinder is twice this tall
         self._points_w = np.vstack([self.beacons_w, self.beacons_w + up, self.beacons_w - up])
+        self._top_z = 2.0 * cfg.landmark.beacon_height_m
         pc = wiring.pipeline_config(cfg)
         self.edge_margin_px = pc.edge_margin_px
         self.min_gap_px = pc.min_gap_px
@@ -186,12 +188,18 @@ class BearingsCamera:
         rng: np.random.Generator,
     ) -> BearingResult:
         """What the pipeline would report at ``pose``; ``noise_rad``: an extra Gaussian error on each bearing."""
-        world = self._points_w
-        if self.field is not None:  # and the points the blob's silhouette is bounded by, in the same projection
-            cam_xy = self.camera.camera_position_world(np.asarray(pose, dtype=np.float64))
+        # the beacons' centres, axis tops and bottoms; the near rim's top and bottom (the blob's highest and lowest
+        # rows); with a field, the points the blob's silhouette is bounded by — all in one projection
+        cam_xy = self.camera.camera_position_world(np.asarray(pose, dtype=np.float64))[:2]
+        to_cam = cam_xy[None, :] - self.beacons_w[:, :2]
+        near = self.beacons_w[:, :2] + self.radius_m * to_cam / np.maximum(np.hypot(*to_cam.T), 1e-9)[:, None]
+        rim = np.vstack([np.column_stack([near, np.full(3, self._top_z)]), np.column_stack([near, np.zeros(3)])])
+        world = np.vstack([self._points_w, rim])
+        if self.field is not None:
             world = np.vstack([world, silhouette_centre_points(cam_xy, self.beacons_w, self.radius_m)])
         pts, depth9 = self.camera.project_world(world, pose, roll_rad, pitch_rad)
         px, depth = pts[:3], depth9[:3]
+        rim_v = pts[9:15, 1]
         tilt = np.abs(pts[3:6, 0] - pts[6:9, 0])  # the beacon's axis, top against bottom of its blob (px)
         w, h = self.camera.size
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -201,7 +209,7 @@ class BearingsCamera:
         cents = np.where(inside[:, None], px, np.nan)
         if self.field is not None and inside.any():
             # the blob's centre is its silhouette's, outwards of the axis (sim_backend.centroid_error, item 1)
-            edges = pts[9:, 0]
+            edges = pts[15:, 0]
             mid = 0.5 * (edges[0::2] + edges[1::2])
             cents[:, 0] = np.where(np.isfinite(mid), mid, cents[:, 0])
             ok = inside & np.isfinite(tilt)
@@ -221,6 +229,8 @@ class BearingsCamera:
         m = self.edge_margin_px
         if ((u - r_px) <= m).any() or ((u + r_px) >= w - m).any():
             return refused(Status.AT_IMAGE_EDGE)
+        if not np.isfinite(rim_v).all() or (rim_v <= m).any() or (rim_v >= h - 1 - m).any():
+            return refused(Status.AT_IMAGE_EDGE)  # the blob reaches the top or bottom row (near a beacon)
         for i, j in ((0, 1), (1, 2), (0, 2)):
             if abs(u[i] - u[j]) - (r_px[i] + r_px[j]) < self.min_gap_px:
                 return refused(Status.MERGED)

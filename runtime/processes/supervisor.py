@@ -18,6 +18,7 @@ deadman, and the deadman covers a dead supervisor. Safety chain: vision stale â†
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from typing import Any
@@ -28,7 +29,7 @@ from control import goal as goal_planning
 from control.camera_map import Landmark
 from control.fine_approach import FineParams
 from control.gait_levels import GaitLevels
-from control.goal import GoalPlan, GoalRefusedError, GoalSettings
+from control.goal import GoalPlan, GoalRefusedError, GoalSettings, WholeBeacons
 from control.hybrid import ExperimentalParams
 from control.navigation import ThreeBeaconNavigation
 from control.path_tracking import TrackParams
@@ -112,14 +113,33 @@ def navigation_fov_half_rad(cfg: RobotConfig) -> float:
     return cfg.camera.half_fov_rad - cfg.supervisor.fov_margin_rad
 
 
+def whole_beacons(cfg: RobotConfig) -> WholeBeacons | None:
+    """Where every beacon's whole height is in the image, from ``[camera]`` and ``[landmark]`` (None when
+    ``[supervisor] plan_whole_beacons`` is off). A beacon reaches from the ground to twice
+    ``beacon_height_m`` (its centre), as the simulator renders it; the image's first and last rows are kept
+    clear (the vision's ``edge_margin_px``); lens distortion is neglected."""
+    if not cfg.supervisor.plan_whole_beacons:
+        return None
+    c, lm = cfg.camera, cfg.landmark
+    return WholeBeacons(
+        top_m=2.0 * lm.beacon_height_m - c.mount_height_m,
+        bottom_m=c.mount_height_m,
+        up_rad=math.atan((c.cy_px - 1.0) / c.fy_px) + c.mount_pitch_rad,
+        down_rad=math.atan((c.height_px - 2.0 - c.cy_px) / c.fy_px) - c.mount_pitch_rad,
+        radius_m=lm.beacon_radius_m,
+        margin_rad=cfg.supervisor.plan_vertical_margin_rad,
+    )
+
+
 def goal_settings(cfg: RobotConfig) -> GoalSettings:
-    """Goal planning's settings from ``[landmark]`` and ``[supervisor]``."""
+    """Goal planning's settings from ``[landmark]``, ``[camera]`` and ``[supervisor]``."""
     s = cfg.supervisor
     return GoalSettings(
         landmark_from_config(cfg),
         fov_half_rad=navigation_fov_half_rad(cfg),
         **same_named(s, "d_max_m", "nav_k", "nav_kappa", "sigma", "sigma_order", "controller", "plan_margin_rad",
                      "plan_resolution_m", "plan_zigzag_leg_m"),
+        whole_beacons=whole_beacons(cfg),
     )
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from control.camera_map import LINEAR_LANDMARK, camera_map
+from control.errors import ControlError
 from control.fine_approach import FineParams
 from control.goal import GoalSettings, plan_goal
 from control.supervisor import Observation, State, Supervisor, SupervisorParams
@@ -121,3 +122,29 @@ def test_a_query_that_finds_no_path_does_not_use_up_the_goals_plans() -> None:
         d = sup.step(Observation(k * DT, q, True, True, 1.5, seen=tuple(float(v) for v in z)))  # type: ignore[arg-type]
         states.append(d.state)  # the robot is held in place: only the planning is under test
     assert len(asked) == 3 and states[-1] == State.TRACK, (asked, states[-5:])
+
+
+def test_with_whole_beacons_the_planner_keeps_away_from_an_outer_beacon() -> None:
+    """Near beacon 3 the beacon's rim reaches past the image's top and bottom (the vision refuses such frames): with
+    ``whole_beacons`` the planned paths stay out of there, and the configuration builds it from the camera."""
+    from control.goal import WholeBeacons
+    from runtime.config import load_config
+    from runtime.processes.supervisor import goal_settings, whole_beacons
+
+    cfg = load_config(None)
+    wb = whole_beacons(cfg)
+    assert wb is not None and goal_settings(cfg).whole_beacons == wb
+    assert whole_beacons(load_config(None, ("supervisor.plan_whole_beacons=false",))) is None
+    near, far = np.array([[0.86, -0.48, 0.9]]), np.array([[1.04, -0.72, 0.9]])  # 0.6 and 0.9 m from b3
+    assert not wb.ok(near, LINEAR_LANDMARK)[0] and wb.ok(far, LINEAR_LANDMARK)[0]
+    assert wb.ok(np.array([GOAL]), LINEAR_LANDMARK)[0]
+    plain = plan_goal(SETTINGS, pose=GOAL)
+    kept = plan_goal(replace(SETTINGS, whole_beacons=wb), pose=GOAL)
+    assert plain.paths is not None and kept.paths is not None
+    assert plain.paths.inside(near)[0] and not kept.paths.inside(near)[0]
+    start = (1.247, -0.396, 1.385)  # beside beacon 3: the plain shortest path passes within 0.7 m of it
+    before, path = plain.path_from(start), kept.path_from(start)
+    assert before is not None and not wb.ok(before, LINEAR_LANDMARK).all()
+    assert path is not None and wb.ok(path, LINEAR_LANDMARK).all()
+    with pytest.raises(ControlError, match="margin"):
+        WholeBeacons(0.25, 0.25, 0.43, 0.43, 0.04, margin_rad=0.5)

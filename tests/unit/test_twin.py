@@ -79,6 +79,28 @@ def test_bearings_camera_statuses() -> None:
     assert noisy.zeta is not None and 0 < np.abs(noisy.zeta - ok.zeta).max() < math.radians(0.3)
 
 
+def facing_b2_from_b3(d: float) -> tuple[float, float, float]:
+    """A pose ``d`` m from beacon 3 (0.5, 0), on the goal's side, facing the middle beacon."""
+    p = np.array([0.5, 0.0]) + d * np.array([0.6, -0.8])
+    f = -p / np.linalg.norm(p)
+    return (float(p[0]), float(p[1]), math.atan2(-f[0], f[1]))
+
+
+@pytest.mark.parametrize(("d", "pitch"), [(0.6, 0.0), (0.65, 0.03), (0.7, 0.03), (0.9, 0.0)])
+def test_bearings_camera_refuses_a_beacon_past_the_top_or_bottom_row_as_vision_does(d: float, pitch: float) -> None:
+    """Within ~0.65 m of an outer beacon its near rim reaches past the image's top or bottom row: the pipeline
+    says AT_IMAGE_EDGE on the rendered frame, and the bearings level must say the same (it said OK)."""
+    from sim_backend.render import Disturbance
+
+    twin = Twin(CFG, (0.0, -1.6, 0.0), level="pixels", seed=1)
+    assert twin.renderer is not None and twin.pipeline is not None
+    q = facing_b2_from_b3(d)
+    rendered = twin.pipeline(twin.renderer.render(q, Disturbance(pitch_rad=pitch), seed=3).image).status
+    model = BearingsCamera(CFG).observe(q, pitch, 0.0, 0.0, np.random.default_rng(0)).status
+    assert model is rendered
+    assert (rendered is Status.AT_IMAGE_EDGE) == (d < 0.69)
+
+
 def test_bad_arguments_are_refused_naming_them() -> None:
     with pytest.raises(ValueError, match="level"):
         Twin(CFG, (0.0, -2.0, 0.0), level="photons")
