@@ -111,15 +111,20 @@ class GoalPlan:
     paths: ShortestPathField | None = None
     """``controller = "shortest"``: the shortest visible paths to this goal inside Q shrunk by
     ``plan_margin_rad`` (:func:`path_field`), which the supervisor tracks; None for the paper's controller."""
+    fallback_paths: ShortestPathField | None = None
+    """With ``whole_beacons``: the same paths without it, for a start where a beacon is too near to be whole in
+    the image (no path of ``paths`` leaves from there; this one walks out, as before the constraint)."""
 
     def path_from(self, q: tuple[float, float, float]) -> FloatArray | None:
         """Poses (N, 3) of the planned path from ``q`` to the goal; None without paths or from where none is."""
-        if self.paths is None:
-            return None
-        try:
-            return self.paths.path(q)
-        except ControlError:  # NoPathError: outside the shrunk Q, or not connected
-            return None
+        for field in (self.paths, self.fallback_paths):
+            if field is None:
+                continue
+            try:
+                return field.path(q)
+            except ControlError:  # NoPathError: outside the shrunk Q, or not connected
+                continue
+        return None
 
 
 def navigation_for(settings: GoalSettings, zeta_goal: object) -> ThreeBeaconNavigation:
@@ -190,9 +195,16 @@ def add_paths(plan: GoalPlan, settings: GoalSettings) -> GoalPlan:
     if settings.controller != "shortest" or plan.paths is not None:
         return plan
     try:
-        return replace(plan, paths=path_field(settings, plan.nav))
+        paths = path_field(settings, plan.nav)
     except ControlError:
         return plan
+    fallback = None
+    if settings.whole_beacons is not None:
+        try:
+            fallback = path_field(replace(settings, whole_beacons=None), plan.nav)
+        except ControlError:
+            fallback = None
+    return replace(plan, paths=paths, fallback_paths=fallback)
 
 
 def path_field(settings: GoalSettings, nav: ThreeBeaconNavigation) -> ShortestPathField:

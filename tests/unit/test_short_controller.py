@@ -146,5 +146,13 @@ def test_with_whole_beacons_the_planner_keeps_away_from_an_outer_beacon() -> Non
     before, path = plain.path_from(start), kept.path_from(start)
     assert before is not None and not wb.ok(before, LINEAR_LANDMARK).all()
     assert path is not None and wb.ok(path, LINEAR_LANDMARK).all()
+    # a start 0.63 m from beacon 1, inside Q: no path of the constrained field leaves from there; the fallback's does
+    inside_zone = (-0.963, -0.424, -1.238)
+    assert not wb.ok(np.array([inside_zone]), LINEAR_LANDMARK)[0] and kept.fallback_paths is not None
+    with pytest.raises(ControlError):
+        kept.paths.path(inside_zone)
+    out = kept.path_from(inside_zone)
+    assert out is not None and np.allclose(out[0], inside_zone)
+    assert plain.fallback_paths is None
     with pytest.raises(ControlError, match="margin"):
         WholeBeacons(0.25, 0.25, 0.43, 0.43, 0.04, margin_rad=0.5)
