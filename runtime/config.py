@@ -398,12 +398,12 @@ class SupervisorSection(_Section, frozen=True):
     track_view_margin_rad: Annotated[float, Meta(ge=0, le=0.3), knob(
         "shortest: walking, turn so the bearings 0.15 s ahead stay this far inside the FOV limits")] = 0.015
     track_rotate_radps: Annotated[Positive, knob(
-        "shortest: rotate in place at most this fast (and at most [gait] max_turn_radps)")] = 0.3
+        "shortest: rotate in place at most this fast (and at most [gait] max_turn_radps)")] = 0.6
     track_rotate_exit_rad: Annotated[float, Meta(ge=0.02, le=0.3), knob(
         "shortest: a rotation followed by a walk ends this close to the walk's heading (its steering does the rest)"
-    )] = 0.02
+    )] = 0.05
     track_slow_every_walk: Annotated[bool, knob(
-        "shortest: slow down before the end of every walk (false: of the path's last walk only)")] = True
+        "shortest: slow down before the end of every walk (false: of the path's last walk only)")] = False
     nav_k: Annotated[int, Meta(ge=1, le=8), knob("navigation function exponent k (§II-B)")] = 1
     nav_kappa: Annotated[Positive, knob(
         "kappa of phi = phibar / (kappa + phibar); 1000 puts the workspace around phi ~ 0.5")] = 1000.0
