@@ -62,10 +62,11 @@ class WholeBeacons:
             raise ControlError(f"WholeBeacons: the margin {self.margin_rad} rad leaves no room above or below the "
                                f"optical axis ({self.up_rad:.3f} / {self.down_rad:.3f} rad)")  # fmt: skip
 
-    def ok(self, q: FloatArray, landmark: Landmark) -> NDArray[np.bool_]:
-        """Per pose (N, 3): every beacon's near rim, top to bottom, is inside the image with the margin."""
+    def ok(self, q: FloatArray, landmark: Landmark, zeta: FloatArray | None = None) -> NDArray[np.bool_]:
+        """Per pose (N, 3): every beacon's near rim, top to bottom, is inside the image with the margin.
+        ``zeta``: the poses' bearings (N, 3) when the caller has them (else computed here)."""
         qq = np.atleast_2d(np.asarray(q, dtype=float))
-        z = np.atleast_2d(camera_map(qq, landmark))  # ζ (rad); π/2 is the optical axis
+        z = np.atleast_2d(camera_map(qq, landmark) if zeta is None else zeta)  # ζ (rad); π/2 is the optical axis
         d = np.hypot(landmark.beacons[None, :, 0] - qq[:, :1], landmark.beacons[None, :, 1] - qq[:, 1:2])
         depth = d * np.cos(z - np.pi / 2) - self.radius_m
         fits = depth > 0
@@ -226,7 +227,7 @@ def _path_field(settings: GoalSettings, zeta_goal: tuple[float, float, float]) -
         z = np.atleast_2d(camera_map(q, nav.landmark))
         margin = (nav.zeta_max - z[:, 0] > m) & (z[:, 2] - nav.zeta_min > m) & (z[:, 0] - z[:, 2] - nav.zeta_d > m / 2)
         if settings.whole_beacons is not None:
-            margin &= settings.whole_beacons.ok(q, nav.landmark)
+            margin &= settings.whole_beacons.ok(q, nav.landmark, z)  # the bearings just computed
         return np.asarray(nav.inside(q), dtype=bool) & margin
 
     # shortcuts over at most 12 vertices: the same paths from the pixel campaign's 40 frontal and lateral starts
