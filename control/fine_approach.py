@@ -39,21 +39,17 @@ class Phase(StrEnum):
 
 @dataclass(frozen=True)
 class FineParams:
-    """``radius_m``: start the fine approach within this distance of the goal (0: off, the paper's ending);
-    ``max_heading_rad``: … and this heading error. ``position_tol_m``/``heading_tol_rad``: the aim (the
-    manoeuvre is skipped for an offset smaller than half of it). ``max_tilt_rad``: largest tilt for the
-    lateral shift. ``turn_gain``: yaw rate per radian of heading error, clipped to ``max_turn_radps``;
-    ``align_tol_rad``: a rotation phase ends within this. ``attempts``: plans before giving up."""
+    """Where the fine approach starts, what it aims at and how it steers (lengths in m, angles in rad)."""
 
-    radius_m: float = 0.08
-    max_heading_rad: float = 0.3
-    position_tol_m: float = 0.01
-    heading_tol_rad: float = 0.02
-    max_tilt_rad: float = 0.2
-    turn_gain: float = 2.0
-    max_turn_radps: float = 0.3
-    align_tol_rad: float = 0.005
-    attempts: int = 4
+    radius_m: float = 0.08  # start within this distance of the goal (0: off, the paper's ending) ...
+    max_heading_rad: float = 0.3  # ... and this heading error
+    position_tol_m: float = 0.01  # the aim; an offset under half of it skips the manoeuvre
+    heading_tol_rad: float = 0.02  # the aim in heading (likewise)
+    max_tilt_rad: float = 0.2  # largest tilt of the lateral shift's walk
+    turn_gain: float = 2.0  # yaw rate per radian of heading error (1/s) ...
+    max_turn_radps: float = 0.3  # ... clipped to this
+    align_tol_rad: float = 0.005  # a rotation phase ends within this
+    attempts: int = 4  # plans before giving up
 
     def __post_init__(self) -> None:
         check_numbers(self, nonnegative=("radius_m",), positive=("max_heading_rad", "position_tol_m",

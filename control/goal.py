@@ -47,12 +47,12 @@ class WholeBeacons:
     angle from the optical axis to the image's first row, plus the mount's pitch), its bottom (``bottom_m``
     below) likewise with ``down_rad``. ``margin_rad`` leaves room for the gait's pitch. Pure."""
 
-    top_m: float
-    bottom_m: float
-    up_rad: float
-    down_rad: float
-    radius_m: float
-    margin_rad: float = 0.05
+    top_m: float  # a beacon's top above the optical centre
+    bottom_m: float  # its bottom below it
+    up_rad: float  # optical axis → the image's first row, plus the mount's pitch
+    down_rad: float  # optical axis → the last row, less the mount's pitch
+    radius_m: float  # the beacons' radius
+    margin_rad: float = 0.05  # room for the gait's pitch
 
     def __post_init__(self) -> None:
         for name in ("top_m", "bottom_m", "up_rad", "down_rad", "radius_m", "margin_rad"):

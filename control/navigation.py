@@ -117,12 +117,12 @@ class ThreeBeaconNavigation(NavigationFunction):
     """
 
     landmark: Landmark
-    zeta_goal: FloatArray
-    fov_half_rad: float = 0.5
-    d_max_m: float = 4.0
-    k: int = 1
-    kappa: float = 1.0
-    goal: FloatArray = field(init=False)
+    zeta_goal: FloatArray  # ζ*, the goal's bearings (left to right)
+    fov_half_rad: float = 0.5  # ζ_M − π/2 = π/2 − ζ_m
+    d_max_m: float = 4.0  # d_max of ζ_d
+    k: int = 1  # exponent of the goal term
+    kappa: float = 1.0  # κ of eq. 8
+    goal: FloatArray = field(init=False)  # the pose whose bearings are ζ*
 
     def __post_init__(self) -> None:
         z = np.asarray(self.zeta_goal, dtype=float).reshape(3)
@@ -229,12 +229,12 @@ class SingleBeaconNavigation(NavigationFunction):
     μ ∈ (π/2 − fov_half_rad, π/2 + fov_half_rad) (docs/paper-corrections.md, misprint 11) times d ∈ (d_m, d_M).
     """
 
-    goal: FloatArray
-    d_min_m: float = 0.5
-    d_max_m: float = 4.0
-    fov_half_rad: float = 0.5
-    k: int = 1
-    kappa: float = 1.0
+    goal: FloatArray  # (x, y, θ), inside Q
+    d_min_m: float = 0.5  # d_m: nearest distance to the beacon
+    d_max_m: float = 4.0  # d_M: farthest
+    fov_half_rad: float = 0.5  # half the field of view Q allows about the optical axis
+    k: int = 1  # exponent of the goal term
+    kappa: float = 1.0  # κ of eq. 8
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "goal", np.asarray(self.goal, dtype=float).reshape(3))

@@ -46,9 +46,9 @@ class Segment:
     """A rotation in place to ``heading`` (``length_m`` 0), or a straight walk from ``start`` of signed
     ``length_m`` (negative: backwards) along ``heading`` (the forward direction is (−sin θ, cos θ))."""
 
-    heading: float
-    start: tuple[float, float]
-    length_m: float
+    heading: float  # θ (rad)
+    start: tuple[float, float]  # (x, y) (m)
+    length_m: float  # signed; 0: a rotation
 
     @property
     def rotation(self) -> bool:

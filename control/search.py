@@ -64,17 +64,13 @@ WALKS = (Situation.TOO_FAR, Situation.TOO_CLOSE)
 
 @dataclass(frozen=True)
 class ViewGeometry:
-    """The image-space limits of Q (rad) and the landmark, as the navigation function uses them.
+    """The image-space limits of Q (rad) and the landmark, as the navigation function uses them."""
 
-    ``zeta_max``/``zeta_min``: left/right field-of-view limits of Q; ``zeta_d``: the range barrier
-    (ζ₁ − ζ₃ > ζ_d); ``margin_rad``: how far inside those limits a situation counts as fixed.
-    """
-
-    zeta_max: float
-    zeta_min: float
-    zeta_d: float
+    zeta_max: float  # ζ_M: the left field-of-view limit of Q
+    zeta_min: float  # ζ_m: the right one
+    zeta_d: float  # the range barrier: ζ₁ − ζ₃ > ζ_d
     landmark: Landmark
-    margin_rad: float = 0.03
+    margin_rad: float = 0.03  # how far inside those limits a situation counts as fixed
 
     def __post_init__(self) -> None:
         vals = (self.zeta_max, self.zeta_min, self.zeta_d, self.margin_rad)

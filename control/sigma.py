@@ -21,6 +21,11 @@ from control.navigation import NavigationFunction
 FloatArray = NDArray[np.float64]
 
 
+def f2_rows(q: FloatArray, grad: FloatArray) -> FloatArray:
+    """f₂ (eq. 22) at each pose, as rows (N, 3), from the poses and their gradients ∇φ."""
+    return np.stack(f2_parts(grad[:, 0], grad[:, 1], grad[:, 2], q[:, 2]), axis=-1)
+
+
 class Sigma(Protocol):
     @property
     def name(self) -> str: ...
@@ -53,8 +58,7 @@ class XiAscentSigma:
     name: str = "sigma2"
 
     def __call__(self, q: FloatArray, grad: FloatArray) -> FloatArray:
-        th = q[:, 2]
-        v = np.stack(f2_parts(grad[:, 0], grad[:, 1], grad[:, 2], th), axis=-1)
+        v = f2_rows(q, grad)
         x, y, t = (Dual(q[:, i], v[:, i]) for i in range(3))
         _, gx, gy, gt = self.nav.parts(x, y, t)
         sigma: FloatArray = xi_parts(gx, gy, gt, t).tangent
@@ -81,8 +85,7 @@ class ManifoldGradientSigma:
     name: str = "sigma3a"
 
     def __call__(self, q: FloatArray, grad: FloatArray) -> FloatArray:
-        th = q[:, 2]
-        f2 = np.stack(f2_parts(grad[:, 0], grad[:, 1], grad[:, 2], th), axis=-1)
+        f2 = f2_rows(q, grad)
         sigma: FloatArray = -2.0 * self.manifold.G(q) * np.einsum("ni,ni->n", self.manifold.grad_G(q), f2)
         return sigma
 

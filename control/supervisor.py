@@ -127,13 +127,13 @@ class SupervisorParams:
     # sweep_turn_radps when none is; give up after search_max_turn_rad of rotation in one episode. Recovery walks
     # at recover_speed_mps (backwards only with allow_reverse), at most recover_max_distance_m and
     # recover_timeout_s per episode, until the pose is search_margin_rad inside Q's limits.
-    sweep_turn_radps: float = 0.5
-    search_max_turn_rad: float = 2 * np.pi + 0.3
-    search_margin_rad: float = 0.03
+    sweep_turn_radps: float = 0.5  # rotation rate with no beacon in view
+    search_max_turn_rad: float = 2 * np.pi + 0.3  # give up after this much rotation in one episode
+    search_margin_rad: float = 0.03  # search and recovery end this far inside Q's limits
     recover_speed_mps: float = 0.2
-    recover_turn_radps: float = 0.3
-    recover_max_distance_m: float = 3.0
-    recover_timeout_s: float = 60.0
+    recover_turn_radps: float = 0.3  # largest turn rate while walking
+    recover_max_distance_m: float = 3.0  # per episode
+    recover_timeout_s: float = 60.0  # per episode
     # Too far *and* too oblique to walk towards the goal with the beacons in view (the goal's direction lies more
     # than sidestep_trigger_rad outside the headings that keep them in Q): turn to face the goal, walk at most
     # sidestep_max_m by dead reckoning without the beacons, turn back towards the landmark (turn-walk-turn);

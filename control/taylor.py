@@ -425,29 +425,25 @@ class Jet:
     def _other_coeffs(other: Jet, order: int) -> FloatArray:
         return other._c[: n_monomials(order)]
 
-    def __add__(self, other: Any) -> Jet:
+    def _plus(self, other: Any, sign: float) -> Jet:
+        """self + sign·other, sign ±1 (exact: a − b is a + (−b) in IEEE arithmetic)."""
         co = self._coerce(other)
         if co is None:
-            return NotImplemented
+            return NotImplemented  # type: ignore[no-any-return]  # (mypy allows it only in dunder methods)
         c, s, order = co
         if s is None:
-            return Jet._new(c + self._other_coeffs(other, order), order)
+            return Jet._new(c + sign * self._other_coeffs(other, order), order)
         out = c.copy()
-        out[0] += s
+        out[0] += sign * s
         return Jet._new(out, order)
+
+    def __add__(self, other: Any) -> Jet:
+        return self._plus(other, 1.0)
 
     __radd__ = __add__
 
     def __sub__(self, other: Any) -> Jet:
-        co = self._coerce(other)
-        if co is None:
-            return NotImplemented
-        c, s, order = co
-        if s is None:
-            return Jet._new(c - self._other_coeffs(other, order), order)
-        out = c.copy()
-        out[0] -= s
-        return Jet._new(out, order)
+        return self._plus(other, -1.0)
 
     def __rsub__(self, other: Any) -> Jet:
         co = self._coerce(other)

@@ -116,26 +116,18 @@ class Camera(abc.ABC):
 
 @dataclass(frozen=True)
 class CaptureSettings:
-    """What a source needs from the configuration (``[capture]`` and the image size of ``[camera]``).
+    """What a source needs from the configuration (``[capture]`` and the image size of ``[camera]``)."""
 
-    source: registry name (:data:`SOURCES`). device: V4L2 device path or index, or IIDC GUID (hex).
-    replay_path: video file or image folder. rate_hz: frame rate (V4L2 request, replay/sim pacing).
-    loop_replay: start the replay again after its last frame. width_px/height_px: the calibrated image size;
-    a source delivering another size is an error naming these fields. pixel_noise_std/blur_sigma_px: the
-    simulated camera's sensor noise (grey levels) and optical blur (px).
-    ``section`` prefixes field names in errors (``capture.device``).
-    """
-
-    source: str
-    device: str = "/dev/video0"
-    replay_path: str = ""
-    rate_hz: float = 30.0
-    loop_replay: bool = False
-    width_px: int = 640
+    source: str  # registry name (:data:`SOURCES`)
+    device: str = "/dev/video0"  # V4L2 device path or index, or IIDC GUID (hex)
+    replay_path: str = ""  # video file or image folder
+    rate_hz: float = 30.0  # frame rate (V4L2 request, replay/sim pacing)
+    loop_replay: bool = False  # start the replay again after its last frame
+    width_px: int = 640  # the calibrated image size: a source delivering another is an error naming these
     height_px: int = 480
-    pixel_noise_std: float = 2.0
-    blur_sigma_px: float = 0.6
-    section: str = "capture"
+    pixel_noise_std: float = 2.0  # the simulated camera's sensor noise (grey levels) ...
+    blur_sigma_px: float = 0.6  # ... and optical blur
+    section: str = "capture"  # prefixes field names in errors (``capture.device``)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rate_hz, int | float) and math.isfinite(self.rate_hz) and self.rate_hz > 0):

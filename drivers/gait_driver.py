@@ -66,57 +66,38 @@ class DriverConfigError(ValueError):
 
 @dataclass(frozen=True)
 class GaitDriverConfig:
-    """Driver parameters. Times in s, rates in Hz, speeds in m/s and rad/s.
+    """Driver parameters. Times in s, rates in Hz, speeds in m/s and rad/s."""
 
-    gait_speeds_mps: the robot's discrete forward gait speeds (magnitudes, ascending, starting at 0 =
-        stand). A command snaps to the nearest; ties go to the slower one.
-    allow_reverse: walk backwards at the negated speeds; if false, negative forward speeds become 0.
-    max_turn_radps: yaw-rate limit; larger commands are clamped (and reported).
-    timeout_s: deadman. With no fresh valid command for this long, STOP goes on the bus. 0.09 s tolerates
-        two lost commands at 30 Hz and keeps STOP on the bus within 100 ms of the last valid command.
-    use_source_stamp: the command's stamp is on this host's monotonic clock (same machine), so freshness
-        runs from the stamp and stale/future commands are rejected. Set false if commands come from
-        another host; freshness then runs from reception.
-    future_tolerance_s: how far in the future a stamp may be before it is rejected.
-    command_rate_max_hz: at most this many GAIT_CMD frames per second (a changed command waits).
-    command_refresh_hz: an unchanged command is re-sent at this rate, well inside the motor stack's
-        watchdog (0.25 s).
-    stop_repeat_hz: STOP repeat rate while stopped.
-    heartbeat_timeout_s: no valid MOTOR_STATUS for this long → NO_HEARTBEAT fault (5 periods at 50 Hz).
-    driver_heartbeat_hz: DRIVER_HEARTBEAT rate.
-    error_frame_limit, error_window_s: more than limit error frames within the window → BUS_ERRORS.
-    retry_initial_s, retry_max_s: send-retry backoff, doubling from initial to max.
-    max_send_retries: consecutive failures before LINK_DOWN; then one attempt per stop period.
-    send_fault_hold_s: send faults stay active this long after the last failure (the robot stands while
-        the link proves itself).
-    recv_fault_hold_s: RECV_FAILED stays active this long after the last receive error.
-    send_timeout_s: timeout given to the bus's send.
-    accept_replayed: take commands marked replayed (decided on a recording played back). Only for the
-        simulated backend (the runtime sets it from the bus: runtime.processes.wiring.simulated_bus); on a
-        robot they are refused (``commands_rejected.replayed``) and the deadman stops it.
-    """
-
+    # The robot's discrete forward gait speeds (magnitudes, ascending, starting at 0 = stand). A command snaps to
+    # the nearest; ties go to the slower one.
     gait_speeds_mps: tuple[float, ...] = gp.DEFAULT_GAIT_SPEEDS_MPS
-    allow_reverse: bool = True
-    max_turn_radps: float = 1.0
+    allow_reverse: bool = True  # walk backwards at the negated speeds; false: a negative forward speed becomes 0
+    max_turn_radps: float = 1.0  # yaw-rate limit; a larger command is clamped (and reported)
+    # Deadman: with no fresh valid command for this long, STOP goes on the bus. 0.09 s tolerates two lost commands
+    # at 30 Hz and keeps STOP on the bus within 100 ms of the last valid command.
     timeout_s: float = 0.09
+    # The command's stamp is on this host's monotonic clock (same machine): freshness runs from the stamp and a
+    # stale or future command is rejected. False for commands from another host: freshness runs from reception.
     use_source_stamp: bool = True
-    future_tolerance_s: float = 0.005
-    command_rate_max_hz: float = 50.0
-    command_refresh_hz: float = 20.0
-    stop_repeat_hz: float = 5.0
-    heartbeat_timeout_s: float = 0.1
-    driver_heartbeat_hz: float = 10.0
-    error_frame_limit: int = 5
-    error_window_s: float = 1.0
-    retry_initial_s: float = 0.002
-    retry_max_s: float = 0.05
-    max_send_retries: int = 5
-    send_fault_hold_s: float = 0.2
-    recv_fault_hold_s: float = 0.2
-    send_timeout_s: float = 0.005
+    future_tolerance_s: float = 0.005  # how far in the future a stamp may be before it is rejected
+    command_rate_max_hz: float = 50.0  # at most this many GAIT_CMD frames per second (a changed command waits)
+    command_refresh_hz: float = 20.0  # an unchanged command is re-sent at this rate (motor watchdog: 0.25 s)
+    stop_repeat_hz: float = 5.0  # STOP repeat rate while stopped
+    heartbeat_timeout_s: float = 0.1  # no valid MOTOR_STATUS for this long → NO_HEARTBEAT (5 periods at 50 Hz)
+    driver_heartbeat_hz: float = 10.0  # DRIVER_HEARTBEAT rate
+    error_frame_limit: int = 5  # more error frames than this ...
+    error_window_s: float = 1.0  # ... within this window → BUS_ERRORS
+    retry_initial_s: float = 0.002  # send-retry backoff, doubling from this ...
+    retry_max_s: float = 0.05  # ... to this
+    max_send_retries: int = 5  # consecutive failures before LINK_DOWN; then one attempt per stop period
+    send_fault_hold_s: float = 0.2  # a send fault stays this long after the last failure (the link proves itself)
+    recv_fault_hold_s: float = 0.2  # RECV_FAILED stays this long after the last receive error
+    send_timeout_s: float = 0.005  # timeout given to the bus's send
+    # Take commands marked replayed (decided on a recording played back). Only for the simulated backend (the
+    # runtime sets it from the bus: runtime.processes.wiring.simulated_bus); on a robot they are refused
+    # (``commands_rejected.replayed``) and the deadman stops it.
     accept_replayed: bool = False
-    source: str = "driver config"
+    source: str = "driver config"  # names the configuration in errors
 
     def __post_init__(self) -> None:
         where = self.source

@@ -77,21 +77,15 @@ LEVELS = ("bearings", "pixels")
 
 @dataclass(frozen=True)
 class Latencies:
-    """Per-hop delays (s): the medians of the deployed graph at 30 Hz (docs/results/latency, per hop).
+    """Per-hop delays (s): the medians of the deployed graph at 30 Hz (docs/results/latency, per hop)."""
 
-    ``render_s``: exposure → frame in hand (the simulated camera's render); ``vision_s``: frame → bearings;
-    ``pose_s``: → pose; ``supervisor_s``: pose → command; ``driver_s``: command → CAN frame on the bus;
-    ``can_s``: a frame's transit (either way). ``jitter_s``: mean of an exponential delay added to every hop
-    (0: off).
-    """
-
-    render_s: float = 0.004
-    vision_s: float = 0.003
-    pose_s: float = 0.0009
-    supervisor_s: float = 0.0014
-    driver_s: float = 0.0008
-    can_s: float = 0.0002
-    jitter_s: float = 0.0003
+    render_s: float = 0.004  # exposure → frame in hand (the simulated camera's render)
+    vision_s: float = 0.003  # frame → bearings
+    pose_s: float = 0.0009  # bearings → pose
+    supervisor_s: float = 0.0014  # pose → command
+    driver_s: float = 0.0008  # command → CAN frame on the bus
+    can_s: float = 0.0002  # a frame's transit (either way)
+    jitter_s: float = 0.0003  # mean of an exponential delay added to every hop (0: off)
 
     def __post_init__(self) -> None:
         check_numbers(self, nonnegative=[f.name for f in fields(self)])

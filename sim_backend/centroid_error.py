@@ -117,14 +117,14 @@ class CentroidErrorModel:
     1200 poses (900 uniform over Q, 300 near the goal), rolls 0 … 0.02 rad; docs/results/bearing-noise.
     """
 
-    bias_px: Triple = (0.158, 0.100, 0.029)
-    sigma_px: Triple = (0.270, 0.213, 0.223)
-    tilted_bias_px: Triple = (0.111, 0.057, -0.008)
-    tilted_sigma_px: Triple = (0.165, 0.089, 0.083)
-    tilt_scale_px: float = 0.45
-    noise_px: float = 0.03
-    fine_share: float = 0.2
-    scale: float = 1.0
+    bias_px: Triple = (0.158, 0.100, 0.029)  # upright: mean error per beacon
+    sigma_px: Triple = (0.270, 0.213, 0.223)  # upright: the field's std per beacon
+    tilted_bias_px: Triple = (0.111, 0.057, -0.008)  # tilted edges: the mean it falls towards
+    tilted_sigma_px: Triple = (0.165, 0.089, 0.083)  # tilted edges: the std it falls towards
+    tilt_scale_px: float = 0.45  # ... as exp(−tilt / this)
+    noise_px: float = 0.03  # the white part of the error (std)
+    fine_share: float = 0.2  # share of the field's variance on the fine lattice
+    scale: float = 1.0  # multiplies every figure (0: the model off)
 
     def __post_init__(self) -> None:
         check_numbers(self, finite=("bias_px", "tilted_bias_px"),

@@ -112,20 +112,14 @@ class Scene:
 
 @dataclass(frozen=True)
 class Disturbance:
-    """Per-frame conditions: camera roll/pitch (rad, added to the mount's), light and image degradations.
-
-    ``light_gain`` is the global brightness (≈ 0.5 deep shade … 1.0 overcast … 1.4 direct sun);
-    ``light_field`` the amplitude of a smooth spatial brightness variation (0 = uniform, 0.3 = ±30 %);
-    ``noise_sigma`` the standard deviation of the sensor noise (grey levels); ``blur_sigma_px`` the optical
-    blur (Gaussian σ, pixels).
-    """
+    """Per-frame conditions: camera roll/pitch (added to the mount's), light and image degradations."""
 
     roll_rad: float = 0.0
     pitch_rad: float = 0.0
-    light_gain: float = 1.0
-    light_field: float = 0.0
-    noise_sigma: float = 2.0
-    blur_sigma_px: float = 0.6
+    light_gain: float = 1.0  # global brightness: ≈ 0.5 deep shade … 1.0 overcast … 1.4 direct sun
+    light_field: float = 0.0  # amplitude of a smooth spatial brightness variation (0: uniform, 0.3: ±30 %)
+    noise_sigma: float = 2.0  # standard deviation of the sensor noise (grey levels)
+    blur_sigma_px: float = 0.6  # the optical blur (Gaussian σ)
 
     def __post_init__(self) -> None:
         check_numbers(self, finite=("roll_rad", "pitch_rad"),

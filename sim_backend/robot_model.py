@@ -39,19 +39,19 @@ class RobotModelError(ValueError):
 class RobotModelConfig:
     """Parameters of the simulated body (times in s, speeds in m/s, angles in rad, lengths in m)."""
 
-    speed_time_constant_s: float = 0.15
-    turn_time_constant_s: float = 0.10
-    slip_mean: float = 0.03
-    slip_std: float = 0.03
-    lateral_slip_std: float = 0.02
-    turn_error_std: float = 0.05
-    heading_drift_std_radpm: float = 0.03
-    slip_correlation_s: float = 0.5
-    stride_length_m: float = 0.2
-    half_track_m: float = 0.2
-    activity_speed_mps: float = 0.2
-    pitch_amplitude_rad: float = 0.03
-    roll_amplitude_rad: float = 0.02
+    speed_time_constant_s: float = 0.15  # first-order response of the forward speed to the command
+    turn_time_constant_s: float = 0.10  # ... of the yaw rate
+    slip_mean: float = 0.03  # s: share of the forward speed lost to slip (mean) ...
+    slip_std: float = 0.03  # ... and its std
+    lateral_slip_std: float = 0.02  # l: sideways speed per unit forward speed (std)
+    turn_error_std: float = 0.05  # k: relative error of the yaw rate (std)
+    heading_drift_std_radpm: float = 0.03  # h: heading drift per metre walked (std)
+    slip_correlation_s: float = 0.5  # correlation time of every OU process (s, l, k, h)
+    stride_length_m: float = 0.2  # the stride phase advances 2π per this much leg travel
+    half_track_m: float = 0.2  # yaw's share of leg travel: |v| + half_track·|ω|
+    activity_speed_mps: float = 0.2  # leg travel speed at which pitch and roll reach their amplitudes
+    pitch_amplitude_rad: float = 0.03  # A_p
+    roll_amplitude_rad: float = 0.02  # A_r
 
     def __post_init__(self) -> None:
         positive = ("speed_time_constant_s", "turn_time_constant_s", "slip_correlation_s", "stride_length_m",

@@ -88,17 +88,22 @@ class GraphError(HarnessError):
     failure)."""
 
 
+def decoded(f: ReceivedFrame, arbitration_id: int) -> gp.Frame | None:
+    """The frame decoded if it is a valid frame with this id, else None (error frames, other ids, bad data)."""
+    if f.is_error_frame or f.arbitration_id != arbitration_id:
+        return None
+    try:
+        return gp.decode(f.arbitration_id, f.data)
+    except gp.ProtocolError:
+        return None
+
+
 def is_stop(reason: gp.StopReason | None = None) -> Callable[[ReceivedFrame], bool]:
     """Predicate: a valid STOP frame (with this reason, if given)."""
 
     def pred(f: ReceivedFrame) -> bool:
-        if f.is_error_frame or f.arbitration_id != gp.STOP_ID:
-            return False
-        try:
-            frame = gp.decode(f.arbitration_id, f.data)
-        except gp.ProtocolError:
-            return False
-        return reason is None or (isinstance(frame, gp.StopFrame) and frame.reason is reason)
+        frame = decoded(f, gp.STOP_ID)
+        return isinstance(frame, gp.StopFrame) and (reason is None or frame.reason is reason)
 
     return pred
 
@@ -117,14 +122,8 @@ def is_walk_cmd(f: ReceivedFrame) -> bool:
 
 def motor_state(f: ReceivedFrame) -> gp.MotorState | None:
     """The motor stack's state in a MOTOR_STATUS frame, else None."""
-    if f.is_error_frame or f.arbitration_id != gp.MOTOR_STATUS_ID:
-        return None
-    try:
-        frame = gp.decode(f.arbitration_id, f.data)
-    except gp.ProtocolError:
-        return None
-    assert isinstance(frame, gp.MotorStatusFrame)  # MOTOR_STATUS_ID always decodes to one
-    return frame.state
+    frame = decoded(f, gp.MOTOR_STATUS_ID)
+    return frame.state if isinstance(frame, gp.MotorStatusFrame) else None
 
 
 def from_driver(f: ReceivedFrame) -> bool:
