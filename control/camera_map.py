@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from control.errors import InvalidBearingsError, InvalidPoseError, LandmarkError, NotInvertibleError
+from control.errors import ControlError, InvalidBearingsError, InvalidPoseError, LandmarkError, NotInvertibleError
 
 FloatArray = NDArray[np.float64]
 
@@ -70,31 +70,29 @@ LINEAR_LANDMARK = Landmark(0.5, 0.5, np.pi / 2)
 # validation helpers
 
 
-def as_poses(q: ArrayLike, name: str = "q") -> tuple[FloatArray, bool]:
-    """Return (poses as (N, 3) float array, whether the input was a single pose). Raises on bad input."""
-    arr = np.asarray(q, dtype=float)
+def _finite_triples(x: ArrayLike, name: str, error: type[ControlError]) -> tuple[FloatArray, bool]:
+    """(x as an (N, 3) float array, whether x was a single triple); ``error`` for another shape or a non-finite
+    entry, naming ``name`` and the rows."""
+    arr = np.asarray(x, dtype=float)
     single = arr.ndim == 1
     if single:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != 3:
-        raise InvalidPoseError(f"{name} must have shape (3,) or (N, 3), got {np.shape(q)}")
+        raise error(f"{name} must have shape (3,) or (N, 3), got {np.shape(x)}")
     bad = ~np.isfinite(arr).all(axis=1)
     if bad.any():
-        raise InvalidPoseError(f"{name} has non-finite entries in rows {np.flatnonzero(bad).tolist()[:10]}")
+        raise error(f"{name} has non-finite entries in rows {np.flatnonzero(bad).tolist()[:10]}")
     return arr, single
+
+
+def as_poses(q: ArrayLike, name: str = "q") -> tuple[FloatArray, bool]:
+    """Return (poses as (N, 3) float array, whether the input was a single pose). Raises on bad input."""
+    return _finite_triples(q, name, InvalidPoseError)
 
 
 def as_bearings(zeta: ArrayLike, name: str = "zeta") -> tuple[FloatArray, bool]:
     """Return (bearings as (N, 3) float array, single?). Raises on non-finite, mis-shaped or unordered input."""
-    arr = np.asarray(zeta, dtype=float)
-    single = arr.ndim == 1
-    if single:
-        arr = arr[None, :]
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise InvalidBearingsError(f"{name} must have shape (3,) or (N, 3), got {np.shape(zeta)}")
-    bad = ~np.isfinite(arr).all(axis=1)
-    if bad.any():
-        raise InvalidBearingsError(f"{name} has non-finite entries in rows {np.flatnonzero(bad).tolist()[:10]}")
+    arr, single = _finite_triples(zeta, name, InvalidBearingsError)
     unordered = ~((arr[:, 0] > arr[:, 1]) & (arr[:, 1] > arr[:, 2]))
     if unordered.any():
         rows = np.flatnonzero(unordered).tolist()

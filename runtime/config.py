@@ -676,19 +676,32 @@ def _key(key: str) -> str:
     return key if _BARE_KEY.fullmatch(key) else _show(key)
 
 
-def _show(value: Any) -> str:
-    """A value as the user would have written it in TOML."""
+def toml_value(value: Any, *, compact: bool = False) -> str:
+    """A value as one line of TOML (an inline table, array, string, number or boolean); ``compact``: without
+    spaces, for one argument of a command line (``--set router.listen=["tcp/...","tls/..."]``). TypeError for a
+    value TOML has no form for."""
+    sep, eq = (",", "=") if compact else (", ", " = ")
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
         return _float(value)
-    if isinstance(value, str):
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):  # a TOML basic string is a JSON string, but for DEL (U+007F)
         return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_show(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{_key(k)} = {_show(v)}" for k, v in value.items()) + "}"
-    return repr(value)
+        return "[" + sep.join(toml_value(v, compact=compact) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + sep.join(f"{_key(str(k))}{eq}{toml_value(v, compact=compact)}" for k, v in value.items()) + "}"
+    raise TypeError(f"no TOML form for {type(value).__name__}")
+
+
+def _show(value: Any) -> str:
+    """A value as the user would have written it in TOML (in Python's form if TOML has none: for messages)."""
+    try:
+        return toml_value(value)
+    except TypeError:
+        return repr(value)
 
 
 class _Problem(NamedTuple):

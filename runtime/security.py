@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -449,42 +448,7 @@ def secured(cfg: RobotConfig, tls: TlsSection, acl: AclSection, *, process: str,
 
 
 # ---------------------------------------------------------------------------------------------------------
-# rendering: TOML values for --config files and --set arguments
-
-
-def toml_value(value: Any) -> str:
-    """One TOML value on one line without spaces (inline tables, arrays, strings, numbers, booleans)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ValueError(f"not representable in a configuration: {value!r}")
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False)  # a TOML basic string is a JSON string
-    if isinstance(value, (list, tuple)):
-        return "[" + ",".join(toml_value(v) for v in value) + "]"
-    if isinstance(value, Mapping):
-        return "{" + ",".join(f"{json.dumps(str(k))}={toml_value(v)}" for k, v in value.items()) + "}"
-    raise TypeError(f"no TOML form for {type(value).__name__}")
-
-
-def extra_toml(entries: Mapping[str, Any]) -> str:
-    """A ``[zenoh.extra]`` table for a ``--config`` file (the escape hatch)."""
-    lines = ["[zenoh.extra]"] + [f"{json.dumps(k)} = {toml_value(v)}" for k, v in entries.items()]
-    return "\n".join(lines) + "\n"
-
-
-def set_arguments(entries: Mapping[str, Any]) -> list[str]:
-    """``--set=zenoh.extra.<path>=<toml>`` arguments (paths contain no dots, so they are one field name)."""
-    out = []
-    for path, value in entries.items():
-        if "." in path:
-            raise ValueError(f"zenoh path {path!r} contains a dot; it cannot be given with --set")
-        out.append(f"--set=zenoh.extra.{path}={toml_value(value)}")
-    return out
+# the --set arguments of a systemd unit
 
 
 def unit_arguments(process: str, cert_dir: str = "%d") -> list[str]:

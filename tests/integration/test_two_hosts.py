@@ -42,7 +42,8 @@ from typing import Any
 import pytest
 
 from drivers.can_bus import CanBusConfig
-from runtime import keys, netns, security
+from runtime import keys, netns
+from runtime.config import toml_value
 from runtime.harness.children import hermetic_config_text
 from runtime.harness.graph import (
     GOAL,
@@ -169,7 +170,7 @@ def link_tls(certs: Path, identity: str, plain: Sequence[str]) -> list[str]:
         "zenoh.tls.enabled=true",
         f"zenoh.tls.cert_dir={certs}",
         f"zenoh.tls.identity={identity}",
-        f"zenoh.tls.plain_endpoints={security.toml_value(list(plain))}",
+        f"zenoh.tls.plain_endpoints={toml_value(list(plain), compact=True)}",
     ]
 
 
@@ -219,7 +220,7 @@ def test_onboard_loop_runs_while_telemetry_reaches_the_ground_and_survives_a_lin
         )
         local = (f"tcp/127.0.0.1:{graph.port}", f"unixsock-stream/{onboard_sock}")
         graph.spec.router_overrides = (
-            f"router.listen={security.toml_value([*local, f'tls/{ONBOARD_IP}:{LINK_PORT}'])}",
+            f"router.listen={toml_value([*local, f'tls/{ONBOARD_IP}:{LINK_PORT}'], compact=True)}",
             *link_tls(certs, "router", local),
         )
         stack.callback(graph.close)

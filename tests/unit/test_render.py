@@ -27,11 +27,6 @@ from vision.camera_calibration import find_board_corners
 QUIET = Disturbance(noise_sigma=0.0, blur_sigma_px=0.0)
 
 
-@pytest.fixture(scope="module")
-def renderer() -> Renderer:
-    return Renderer()
-
-
 def facing_origin(x: float, y: float) -> tuple[float, float, float]:
     """Pose at (x, y) whose heading (−sin θ, cos θ) points at the middle beacon."""
     return (x, y, math.atan2(x, -y))

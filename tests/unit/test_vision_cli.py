@@ -21,11 +21,6 @@ from vision.landmark_io import load_landmark
 
 
 @pytest.fixture(scope="module")
-def renderer() -> Renderer:
-    return Renderer()
-
-
-@pytest.fixture(scope="module")
 def files(renderer: Renderer, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("vision_cli")
     out: dict[str, Path] = {"dir": d}

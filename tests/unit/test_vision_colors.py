@@ -20,44 +20,34 @@ from vision.color_lut import (
 from vision.errors import ColorTableError
 
 
-@pytest.fixture(scope="module")
-def renderer() -> Renderer:
-    return Renderer()
-
-
-@pytest.fixture(scope="module")
-def table(renderer: Renderer) -> ColorTable:
-    return build_color_table(color_samples(renderer))
-
-
 def classify_colour(table: ColorTable, bgr: tuple[int, int, int]) -> int:
     return int(table.classify(np.uint8([[bgr]]))[0, 0])
 
 
 @pytest.mark.parametrize("gain", [0.6, 0.8, 1.0, 1.2, 1.45])
-def test_beacon_colours_survive_shade_and_sun(table: ColorTable, gain: float) -> None:
+def test_beacon_colours_survive_shade_and_sun(colors: ColorTable, gain: float) -> None:
     for i, style in enumerate(DEFAULT_BEACONS):
         for shade in (0.6, 0.8, 1.0):  # the cylinder's own shading
             c = tuple(int(min(255, round(v * gain * shade))) for v in style.bgr)
-            assert classify_colour(table, c) == i + 1, (style.bgr, gain, shade, c)  # type: ignore[arg-type]
+            assert classify_colour(colors, c) == i + 1, (style.bgr, gain, shade, c)  # type: ignore[arg-type]
 
 
-def test_near_colours_are_rejected(table: ColorTable) -> None:
+def test_near_colours_are_rejected(colors: ColorTable) -> None:
     rng = np.random.default_rng(11)
     for style in DEFAULT_BEACONS:
         for _ in range(60):
             c = _near_color(style.bgr, rng)
             for gain in (0.7, 1.0, 1.3):
                 cc = tuple(int(min(255, v * gain)) for v in c)
-                assert classify_colour(table, cc) == 0, (style.bgr, c, gain)  # type: ignore[arg-type]
+                assert classify_colour(colors, cc) == 0, (style.bgr, c, gain)  # type: ignore[arg-type]
     for grey in (20, 80, 128, 200, 250):
-        assert classify_colour(table, (grey, grey, grey)) == 0
+        assert classify_colour(colors, (grey, grey, grey)) == 0
 
 
-def test_rendered_beacons_are_classified(renderer: Renderer, table: ColorTable) -> None:
+def test_rendered_beacons_are_classified(renderer: Renderer, colors: ColorTable) -> None:
     for gain in (0.6, 1.0, 1.4):
         f = renderer.render((0.4, -2.5, 0.15), Disturbance(light_gain=gain, light_field=0.2), seed=2)
-        lab = table.classify(f.image)
+        lab = colors.classify(f.image)
         for i in range(3):
             truth = cv2.erode((f.labels == i + 1).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
             assert (lab[truth] == i + 1).mean() > 0.9, (gain, i)
@@ -75,11 +65,11 @@ def test_luminance_spread_is_what_widens(renderer: Renderer) -> None:
     assert classify_colour(wide, shade) == 1  # type: ignore[arg-type]
 
 
-def test_quantised_table_and_full_table_agree(table: ColorTable) -> None:
-    full = table.expanded()
+def test_quantised_table_and_full_table_agree(colors: ColorTable) -> None:
+    full = colors.expanded()
     rng = np.random.default_rng(0)
     yuv = rng.integers(0, 256, (200, 300, 3), dtype=np.uint8)
-    assert np.array_equal(full[yuv[..., 0], yuv[..., 1], yuv[..., 2]], table.classify_yuv(yuv))
+    assert np.array_equal(full[yuv[..., 0], yuv[..., 1], yuv[..., 2]], colors.classify_yuv(yuv))
     assert full.shape == (256, 256, 256)
 
 
@@ -93,24 +83,24 @@ def test_build_errors(renderer: Renderer) -> None:
         build_color_table([(img, np.ones((10, 10), np.uint8), "b1")])
 
 
-def test_file_round_trip(tmp_path: Path, table: ColorTable) -> None:
+def test_file_round_trip(tmp_path: Path, colors: ColorTable) -> None:
     p = tmp_path / "colors.npz"
-    save_color_table(p, table)
+    save_color_table(p, colors)
     back = load_color_table(p)
     assert back.class_names == ("b1", "b2", "b3")
-    assert np.array_equal(back.table, table.table)
-    assert back.summaries == table.summaries
+    assert np.array_equal(back.table, colors.table)
+    assert back.summaries == colors.summaries
 
 
-def test_table_for_other_classes_names_file_and_field(tmp_path: Path, table: ColorTable) -> None:
+def test_table_for_other_classes_names_file_and_field(tmp_path: Path, colors: ColorTable) -> None:
     p = tmp_path / "other.npz"
-    save_color_table(p, ColorTable(("red", "green"), np.minimum(table.table, 2)))
+    save_color_table(p, ColorTable(("red", "green"), np.minimum(colors.table, 2)))
     with pytest.raises(ColorTableError, match=r"other\.npz: field 'class_names' is \['red', 'green'\]"):
         load_color_table(p)
     assert load_color_table(p, expected_classes=None).class_names == ("red", "green")
 
 
-def test_malformed_table_files(tmp_path: Path, table: ColorTable) -> None:
+def test_malformed_table_files(tmp_path: Path, colors: ColorTable) -> None:
     missing = tmp_path / "missing.npz"
     with pytest.raises(ColorTableError, match=r"missing\.npz: colour table file does not exist"):
         load_color_table(missing)

@@ -9,20 +9,10 @@ import numpy as np
 import pytest
 
 from control.camera_map import wrap_angle
-from sim_backend.render import BEACON_BLUE, Cylinder, Disturbance, Renderer, Scene, color_samples
-from vision.color_lut import ColorTable, build_color_table
+from sim_backend.render import BEACON_BLUE, Cylinder, Disturbance, Renderer, Scene
+from vision.color_lut import ColorTable
 from vision.errors import ColorTableError, FrameError
 from vision.pipeline import BeaconPipeline, PipelineConfig, Status
-
-
-@pytest.fixture(scope="module")
-def renderer() -> Renderer:
-    return Renderer()
-
-
-@pytest.fixture(scope="module")
-def colors(renderer: Renderer) -> ColorTable:
-    return build_color_table(color_samples(renderer))
 
 
 @pytest.fixture(scope="module")
