@@ -14,6 +14,13 @@ the poses measured while standing (SETTLE), executed with the pose estimate as f
 4. ``ADVANCE`` — walk straight forwards or backwards until the longitudinal offset changes sign;
 5. then stand (SETTLE) and judge the mean pose again; the supervisor replans a bounded number of times.
 
+With ``tilted_return`` the way back is tilted too, a V instead of a shift then a straight return: SHIFT ends as
+soon as a straight walk the other way, at a tilt inside the window, leads to the goal position (the tilt
+β = −atan(e_lat / e_lon) that does so shrinks as the shift goes on); ``TURN`` rotates to it and ``RETURN`` walks
+it until the longitudinal offset changes sign; then ALIGN (and ADVANCE for what is left). For a lateral offset
+e and tilts α out, β back, the path is e·(cos α + cos β) / sin(α + β): e / sin α for β = α, against
+e·(1 + cos α) / sin α ≈ 2e / sin α for the straight return (β = 0) — half the walking for one more rotation.
+
 Goal frame: the goal's heading θ* faces f = (−sin θ*, cos θ*) (the robot moves along body +y, eq. 11); its
 lateral axis is l = (cos θ*, sin θ*). e_lon = (p − p*)·f, e_lat = (p − p*)·l. Walking with speed v at heading
 θ* + α moves the robot by v·(−sin α) along l and v·cos α along f.
@@ -22,7 +29,7 @@ lateral axis is l = (cos θ*, sin θ*). e_lon = (p − p*)·f, e_lat = (p − p*
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 from control.camera_map import wrap_angle
@@ -32,6 +39,8 @@ from control.checks import check_numbers
 class Phase(StrEnum):
     TILT = "TILT"
     SHIFT = "SHIFT"
+    TURN = "TURN"
+    RETURN = "RETURN"
     ALIGN = "ALIGN"
     ADVANCE = "ADVANCE"
     DONE = "DONE"
@@ -50,6 +59,7 @@ class FineParams:
     max_turn_radps: float = 0.3  # ... clipped to this
     align_tol_rad: float = 0.005  # a rotation phase ends within this
     attempts: int = 4  # plans before giving up
+    tilted_return: bool = False  # walk back to the goal on a tilt too (a V; false: straight back, ADVANCE)
 
     def __post_init__(self) -> None:
         check_numbers(self, nonnegative=("radius_m",), positive=("max_heading_rad", "position_tol_m",
@@ -70,8 +80,10 @@ class Plan:
     shift_heading_rad: float
     shift_direction: float
     lateral_sign: float  # sign of e_lat when planned (the shift ends when it flips)
-    longitudinal_sign: float  # sign of e_lon before ADVANCE (its end when it flips)
+    longitudinal_sign: float  # sign of e_lon before ADVANCE or RETURN (its end when it flips)
     phase: Phase
+    return_window: tuple[float, float] = (0.0, 0.0)  # tilted_return: the tilts from θ* the return may take
+    return_heading_rad: float = 0.0  # TURN, RETURN: the return's heading
 
 
 def wrap(a: float) -> float:
@@ -109,7 +121,20 @@ def plan(
         alpha = min(params.max_tilt_rad, hi) if tilt_sign > 0 else min(params.max_tilt_rad, -lo)
         if alpha <= 0.02:
             return Plan(goal, goal[2], 0.0, 0.0, lon_sign, Phase.ALIGN)
-    return Plan(goal, wrap(goal[2] + tilt_sign * alpha), direction, 1.0 if e_lat > 0 else -1.0, lon_sign, Phase.TILT)
+    back = (max(lo, -params.max_tilt_rad), min(hi, params.max_tilt_rad)) if params.tilted_return else (0.0, 0.0)
+    return Plan(goal, wrap(goal[2] + tilt_sign * alpha), direction, 1.0 if e_lat > 0 else -1.0, lon_sign, Phase.TILT,
+                back)  # fmt: skip
+
+
+def return_tilt(e_lon: float, e_lat: float, shift_direction: float, window: tuple[float, float]) -> float | None:
+    """The tilt β from θ* of a straight walk against ``shift_direction`` from the goal-frame offset (e_lon,
+    e_lat) to the goal position, if the robot is past the goal's line that way and β lies in ``window``; else
+    None. Walking at θ* + β with direction d moves (d·cos β, −d·sin β) per metre in (lon, lat); with d =
+    −shift_direction that reaches (0, 0) for β = −atan(e_lat / e_lon)."""
+    if e_lon * shift_direction <= 0:
+        return None
+    beta = -math.atan(e_lat / e_lon)
+    return beta if window[0] <= beta <= window[1] and window[0] < window[1] else None
 
 
 def command(p: Plan, q: tuple[float, float, float], params: FineParams, speed_mps: float) -> tuple[Plan, float, float]:
@@ -127,26 +152,32 @@ def command(p: Plan, q: tuple[float, float, float], params: FineParams, speed_mp
         else:
             return p, 0.0, turn_to(p.shift_heading_rad)
     if phase == Phase.SHIFT:
+        beta = return_tilt(e_lon, e_lat, p.shift_direction, p.return_window)
         if e_lat * p.lateral_sign <= 0:
             phase = Phase.ALIGN
+        elif beta is not None:
+            p = replace(p, phase=Phase.TURN, return_heading_rad=wrap(p.goal[2] + beta),
+                        longitudinal_sign=1.0 if e_lon >= 0 else -1.0)  # fmt: skip
+            phase = Phase.TURN
         else:
-            return Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, p.longitudinal_sign,
-                        Phase.SHIFT), p.shift_direction * speed_mps, turn_to(p.shift_heading_rad)  # fmt: skip
+            return replace(p, phase=Phase.SHIFT), p.shift_direction * speed_mps, turn_to(p.shift_heading_rad)
+    if phase == Phase.TURN:
+        if abs(wrap(p.return_heading_rad - q[2])) > params.align_tol_rad:
+            return p, 0.0, turn_to(p.return_heading_rad)
+        p = replace(p, phase=Phase.RETURN)
+        phase = Phase.RETURN
+    if phase == Phase.RETURN:
+        if e_lon * p.longitudinal_sign > 0:
+            return p, -p.shift_direction * speed_mps, turn_to(p.return_heading_rad)
+        phase = Phase.ALIGN
     if phase == Phase.ALIGN:
-        if abs(wrap(p.goal[2] - q[2])) <= params.align_tol_rad:
-            lon_sign = 1.0 if e_lon >= 0 else -1.0
-            if abs(e_lon) <= 0.5 * params.position_tol_m:
-                return Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, lon_sign,
-                            Phase.DONE), 0.0, 0.0  # fmt: skip
-            p = Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, lon_sign, Phase.ADVANCE)
-            phase = Phase.ADVANCE
-        else:
-            return Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, p.longitudinal_sign,
-                        Phase.ALIGN), 0.0, turn_to(p.goal[2])  # fmt: skip
-    if phase == Phase.ADVANCE:
-        if e_lon * p.longitudinal_sign <= 0:
-            return Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, p.longitudinal_sign,
-                        Phase.DONE), 0.0, 0.0  # fmt: skip
+        if abs(wrap(p.goal[2] - q[2])) > params.align_tol_rad:
+            return replace(p, phase=Phase.ALIGN), 0.0, turn_to(p.goal[2])
+        lon_sign = 1.0 if e_lon >= 0 else -1.0
+        if abs(e_lon) <= 0.5 * params.position_tol_m:
+            return replace(p, phase=Phase.DONE, longitudinal_sign=lon_sign), 0.0, 0.0
+        p = replace(p, phase=Phase.ADVANCE, longitudinal_sign=lon_sign)
+        phase = Phase.ADVANCE
+    if phase == Phase.ADVANCE and e_lon * p.longitudinal_sign > 0:
         return p, -p.longitudinal_sign * speed_mps, turn_to(p.goal[2])
-    return Plan(p.goal, p.shift_heading_rad, p.shift_direction, p.lateral_sign, p.longitudinal_sign,
-                Phase.DONE), 0.0, 0.0  # fmt: skip
+    return replace(p, phase=Phase.DONE), 0.0, 0.0

@@ -448,6 +448,8 @@ class SupervisorSection(_Section, frozen=True):
     fine_heading_tol_rad: Annotated[float, Meta(gt=0, le=0.2), knob("... and this heading error")] = 0.02
     fine_max_tilt_rad: Annotated[float, Meta(gt=0, le=0.5), knob(
         "... tilting the heading at most this much to shift sideways")] = 0.2
+    fine_tilted_return: Annotated[bool, knob(
+        "... and walking back to the goal on a tilt too (a V: about half the path); false: straight back")] = False
     fine_attempts: Annotated[int, Meta(ge=1, le=20), knob(
         "... planning at most this many times, then the goal tolerances decide")] = 4
 

@@ -93,6 +93,7 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
             position_tol_m=s.fine_position_tol_m,
             heading_tol_rad=s.fine_heading_tol_rad,
             max_tilt_rad=s.fine_max_tilt_rad,
+            tilted_return=s.fine_tilted_return,
             max_turn_radps=min(s.edge_turn_radps, cfg.gait.max_turn_radps),
             attempts=s.fine_attempts,
         ),

@@ -23,12 +23,17 @@ def move(q: tuple[float, float, float], v: float, w: float, dt: float = DT) -> t
     return (q[0] - math.sin(q[2]) * v * dt, q[1] + math.cos(q[2]) * v * dt, q[2] + w * dt)
 
 
-def execute(plan: fa.Plan, q: tuple[float, float, float], steps: int = 3000) -> tuple[float, float, float]:
+def execute(plan: fa.Plan, q: tuple[float, float, float], steps: int = 3000, params: fa.FineParams = P,
+            walked: list[float] | None = None, phases: list[fa.Phase] | None = None) -> tuple[float, float, float]:
     for _ in range(steps):
-        plan, v, w = fa.command(plan, q, P, 0.1)
+        plan, v, w = fa.command(plan, q, params, 0.1)
+        if phases is not None and (not phases or phases[-1] != plan.phase):
+            phases.append(plan.phase)
         if plan.phase == fa.Phase.DONE:
             return q
         q = move(q, v, w)
+        if walked is not None:
+            walked.append(abs(v) * DT)
     raise AssertionError(f"plan did not finish: {plan}")
 
 
@@ -47,6 +52,39 @@ def test_the_manoeuvre_ends_at_the_goal_without_noise(q0: tuple[float, float, fl
     q = execute(plan, q0)
     e_lon, e_lat, dth = fa.goal_frame_errors(q, GOAL)
     assert math.hypot(e_lon, e_lat) < 0.005 and abs(dth) < 0.01, (q0, q)
+
+
+V = fa.FineParams(tilted_return=True)
+
+
+@pytest.mark.parametrize("q0", [(0.05, -1.6, 0.0), (-0.06, -1.55, 0.1), (0.03, -1.67, -0.2), (-0.02, -1.62, 0.05),
+                                (0.0, -1.65, 0.0), (0.004, -1.6, 0.15), (0.03, -1.75, 0.0)])  # fmt: skip
+def test_the_tilted_return_ends_at_the_goal_on_about_half_the_path(q0: tuple[float, float, float]) -> None:
+    straight: list[float] = []
+    execute(fa.plan(q0, GOAL, P), q0, walked=straight)
+    tilted: list[float] = []
+    phases: list[fa.Phase] = []
+    q = execute(fa.plan(q0, GOAL, V, tilt_window=(-0.25, 0.25)), q0, params=V, walked=tilted, phases=phases)
+    e_lon, e_lat, dth = fa.goal_frame_errors(q, GOAL)
+    assert math.hypot(e_lon, e_lat) < 0.005 and abs(dth) < 0.01, (q0, q)
+    e_lat0 = fa.goal_frame_errors(q0, GOAL)[1]
+    if abs(e_lat0) > P.position_tol_m:  # a real shift: the V (e / sin α) against the shift and return (≈ 2e / sin α)
+        assert fa.Phase.RETURN in phases, phases
+        assert sum(tilted) < 0.75 * sum(straight), (sum(tilted), sum(straight))
+    else:
+        assert sum(tilted) <= sum(straight) + 1e-9
+
+
+def test_the_return_tilt_is_the_straight_way_to_the_goal_inside_the_window() -> None:
+    # behind the goal (e_lon < 0) after a backward shift, 2 cm to the left: β = −atan(0.02 / −0.1) = +0.197
+    beta = fa.return_tilt(-0.1, 0.02, -1.0, (-0.25, 0.25))
+    assert beta == pytest.approx(math.atan(0.2))
+    # walking forwards at θ* + β from there moves (cos β, −sin β) per metre: onto the goal
+    s = 0.1 / math.cos(beta)  # type: ignore[arg-type]
+    assert (-0.1 + s * math.cos(beta), 0.02 - s * math.sin(beta)) == pytest.approx((0.0, 0.0), abs=1e-12)  # type: ignore[arg-type]
+    assert fa.return_tilt(-0.1, 0.05, -1.0, (-0.25, 0.25)) is None  # atan(0.5) is outside the window
+    assert fa.return_tilt(0.1, 0.02, -1.0, (-0.25, 0.25)) is None  # not yet past the goal's line
+    assert fa.return_tilt(-0.1, 0.02, -1.0, (0.0, 0.0)) is None  # tilted_return off: an empty window
 
 
 def test_the_tilt_respects_the_window_of_visible_headings() -> None:
