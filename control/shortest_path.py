@@ -1218,10 +1218,19 @@ class ShortestPathField:
         steps = np.arange(1, n_steps + 1) * 0.02
         edges = []
         for sgn in (-1.0, 1.0):
-            th = seed[:, None] + sgn * steps[None, :]
-            poses = np.column_stack([np.repeat(p, len(steps), axis=0), th.ravel()])
-            bad = ~self._inside(poses).reshape(len(p), len(steps))
-            edges.append(np.where(bad.any(axis=1), np.argmax(bad, axis=1), -1))
+            # the first step out of Q, in chunks of 16 steps (most windows end in the first chunk)
+            edge = np.full(len(p), -1, dtype=np.int64)
+            for k0 in range(0, n_steps, 16):
+                todo = np.flatnonzero(edge < 0)
+                if len(todo) == 0:
+                    break
+                chunk = steps[k0 : k0 + 16]
+                th = seed[todo, None] + sgn * chunk[None, :]
+                poses = np.column_stack([np.repeat(p[todo], len(chunk), axis=0), th.ravel()])
+                bad = ~self._inside(poses).reshape(len(todo), len(chunk))
+                hit = bad.any(axis=1)
+                edge[todo[hit]] = k0 + np.argmax(bad[hit], axis=1)
+            edges.append(edge)
         full = (edges[0] < 0) | (edges[1] < 0)
         centre, half = np.zeros(len(p)), np.full(len(p), np.pi / 2)
         part = ~full
