@@ -17,7 +17,9 @@ the poses measured while standing (SETTLE), executed with the pose estimate as f
 With ``tilted_return`` the way back is tilted too, a V instead of a shift then a straight return: SHIFT ends as
 soon as a straight walk the other way, at a tilt inside the window, leads to the goal position (the tilt
 β = −atan(e_lat / e_lon) that does so shrinks as the shift goes on); ``TURN`` rotates to it and ``RETURN`` walks
-it until the longitudinal offset changes sign; then ALIGN (and ADVANCE for what is left). For a lateral offset
+it until the longitudinal offset changes sign; then ALIGN (and ADVANCE for what is left). A robot that stands
+where such a walk already leads to the goal (far enough in front or behind for its lateral offset) takes it
+at once: TURN, RETURN, ALIGN, no shift. For a lateral offset
 e and tilts α out, β back, the path is e·(cos α + cos β) / sin(α + β): e / sin α for β = α, against
 e·(1 + cos α) / sin α ≈ 2e / sin α for the straight return (β = 0) — half the walking for one more rotation.
 
@@ -108,12 +110,18 @@ def plan(
     lon_sign = 1.0 if e_lon >= 0 else -1.0
     if abs(e_lat) <= 0.5 * params.position_tol_m or tilt_window[0] > tilt_window[1]:
         return Plan(goal, goal[2], 0.0, 0.0, lon_sign, Phase.ALIGN)
+    lo, hi = tilt_window
+    back = (max(lo, -params.max_tilt_rad), min(hi, params.max_tilt_rad)) if params.tilted_return else (0.0, 0.0)
+    # tilted_return: straight to the goal position when a visible tilt leads there (no shift first)
+    beta = return_tilt(e_lon, e_lat, lon_sign, back)
+    if beta is not None:
+        return Plan(goal, goal[2], lon_sign, 1.0 if e_lat > 0 else -1.0, lon_sign, Phase.TURN, back,
+                    wrap(goal[2] + beta))  # fmt: skip
     # Backwards: away from the landmark (the goal faces it), where the beacons draw together, so a tilt that
     # keeps them in Q where the shift starts keeps them in Q all along it; ADVANCE then walks straight back.
     direction = -1.0
     # lateral velocity along l is −direction·v·sin α: it must have the sign of −e_lat
     tilt_sign = (1.0 if e_lat > 0 else -1.0) * direction
-    lo, hi = tilt_window
     alpha = params.max_tilt_rad
     alpha = min(alpha, hi) if tilt_sign > 0 else min(alpha, -lo)
     if alpha <= 0.02:  # the view does not allow a useful tilt that way: walk the other way round
@@ -121,7 +129,6 @@ def plan(
         alpha = min(params.max_tilt_rad, hi) if tilt_sign > 0 else min(params.max_tilt_rad, -lo)
         if alpha <= 0.02:
             return Plan(goal, goal[2], 0.0, 0.0, lon_sign, Phase.ALIGN)
-    back = (max(lo, -params.max_tilt_rad), min(hi, params.max_tilt_rad)) if params.tilted_return else (0.0, 0.0)
     return Plan(goal, wrap(goal[2] + tilt_sign * alpha), direction, 1.0 if e_lat > 0 else -1.0, lon_sign, Phase.TILT,
                 back)  # fmt: skip
 

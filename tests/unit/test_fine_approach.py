@@ -75,6 +75,19 @@ def test_the_tilted_return_ends_at_the_goal_on_about_half_the_path(q0: tuple[flo
         assert sum(tilted) <= sum(straight) + 1e-9
 
 
+def test_with_the_tilted_return_a_robot_far_enough_behind_walks_straight_to_the_goal() -> None:
+    q0 = (0.03, -1.75, 0.0)  # 15 cm behind, 3 cm to the side: atan(0.2) is inside the window
+    plan = fa.plan(q0, GOAL, V, tilt_window=(-0.25, 0.25))
+    assert plan.phase == fa.Phase.TURN and plan.return_heading_rad == pytest.approx(math.atan(0.03 / 0.15))
+    walked: list[float] = []
+    phases: list[fa.Phase] = []
+    q = execute(plan, q0, params=V, walked=walked, phases=phases)
+    assert fa.Phase.SHIFT not in phases and math.hypot(q[0] - GOAL[0], q[1] - GOAL[1]) < 0.005
+    assert sum(walked) == pytest.approx(math.hypot(0.03, 0.15), abs=0.01)  # the straight line, no detour
+    # the same start with a window too narrow for that tilt: shift first
+    assert fa.plan(q0, GOAL, V, tilt_window=(-0.1, 0.1)).phase == fa.Phase.TILT
+
+
 def test_the_return_tilt_is_the_straight_way_to_the_goal_inside_the_window() -> None:
     # behind the goal (e_lon < 0) after a backward shift, 2 cm to the left: β = −atan(0.02 / −0.1) = +0.197
     beta = fa.return_tilt(-0.1, 0.02, -1.0, (-0.25, 0.25))
