@@ -113,8 +113,9 @@ class GoalPlan:
     """``controller = "shortest"``: the shortest visible paths to this goal inside Q shrunk by
     ``plan_margin_rad`` (:func:`path_field`), which the supervisor tracks; None for the paper's controller."""
     fallback_paths: ShortestPathField | None = None
-    """With ``whole_beacons``: the same paths without it, for a start where a beacon is too near to be whole in
-    the image (no path of ``paths`` leaves from there; this one walks out, as before the constraint)."""
+    """With ``whole_beacons``: the same paths without it (and without the zigzag), for a start where a beacon is
+    too near to be whole in the image (no path of ``paths`` leaves from there; this one walks out, as before the
+    constraint)."""
 
     def path_from(self, q: tuple[float, float, float]) -> FloatArray | None:
         """Poses (N, 3) of the planned path from ``q`` to the goal; None without paths or from where none is."""
@@ -201,8 +202,8 @@ def add_paths(plan: GoalPlan, settings: GoalSettings) -> GoalPlan:
         return plan
     fallback = None
     if settings.whole_beacons is not None:
-        try:
-            fallback = path_field(replace(settings, whole_beacons=None), plan.nav)
+        try:  # without the zigzag: it lingers near the landmark, where the fallback is to walk out of the zone
+            fallback = path_field(replace(settings, whole_beacons=None, plan_zigzag_leg_m=0.0), plan.nav)
         except ControlError:
             fallback = None
     return replace(plan, paths=paths, fallback_paths=fallback)

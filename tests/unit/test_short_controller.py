@@ -154,5 +154,10 @@ def test_with_whole_beacons_the_planner_keeps_away_from_an_outer_beacon() -> Non
     out = kept.path_from(inside_zone)
     assert out is not None and np.allclose(out[0], inside_zone)
     assert plain.fallback_paths is None
+    # with the zigzag planner the fallback stays the lattice's (a zigzag from there lost the view at the bearings
+    # level: docs/results/tilted-return)
+    zigzag = plan_goal(replace(SETTINGS, whole_beacons=wb, plan_zigzag_leg_m=0.3), pose=GOAL)
+    assert zigzag.paths is not None and zigzag.paths.spec.zigzag_leg_m == 0.3
+    assert zigzag.fallback_paths is not None and zigzag.fallback_paths.spec.zigzag_leg_m == 0.0
     with pytest.raises(ControlError, match="margin"):
         WholeBeacons(0.25, 0.25, 0.43, 0.43, 0.04, margin_rad=0.5)
