@@ -19,9 +19,9 @@ soon as a straight walk the other way, at a tilt inside the window, leads to the
 β = −atan(e_lat / e_lon) that does so shrinks as the shift goes on); ``TURN`` rotates to it and ``RETURN`` walks
 it until the longitudinal offset changes sign; then ALIGN (and ADVANCE for what is left). A robot that stands
 where such a walk already leads to the goal (far enough in front or behind for its lateral offset) takes it
-at once: TURN, RETURN, ALIGN, no shift. For a lateral offset
-e and tilts α out, β back, the path is e·(cos α + cos β) / sin(α + β): e / sin α for β = α, against
-e·(1 + cos α) / sin α ≈ 2e / sin α for the straight return (β = 0) — half the walking for one more rotation.
+at once: TURN, RETURN, ALIGN, no shift. For a lateral offset e and tilts α out, β back, the path is
+e·(cos α + cos β) / sin(α + β): e / sin α for β = α, against e·(1 + cos α) / sin α ≈ 2e / sin α for the
+straight return (β = 0) — half the walking for one more rotation.
 
 Goal frame: the goal's heading θ* faces f = (−sin θ*, cos θ*) (the robot moves along body +y, eq. 11); its
 lateral axis is l = (cos θ*, sin θ*). e_lon = (p − p*)·f, e_lat = (p − p*)·l. Walking with speed v at heading
