@@ -229,7 +229,7 @@ def _path_field(settings: GoalSettings, zeta_goal: tuple[float, float, float]) -
         margin = (nav.zeta_max - z[:, 0] > m) & (z[:, 2] - nav.zeta_min > m) & (z[:, 0] - z[:, 2] - nav.zeta_d > m / 2)
         if settings.whole_beacons is not None:
             margin &= settings.whole_beacons.ok(q, nav.landmark, z)  # the bearings just computed
-        return np.asarray(nav.inside(q), dtype=bool) & margin
+        return np.asarray(nav.inside_image(z), dtype=bool) & margin  # nav.inside(q), without a second camera_map
 
     # shortcuts over at most 12 vertices: the same paths from the pixel campaign's 40 frontal and lateral starts
     # as over any span, at half the query time (~50 ms, inside the supervisor's step: docs/results/soak)

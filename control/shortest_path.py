@@ -1117,6 +1117,15 @@ class ShortestPathField:
             b = np.where(ok, b, mid)
         return a
 
+    def _edges_bisect(self, px: FloatArray, py: FloatArray, lo: tuple[FloatArray, FloatArray],
+                      hi: tuple[FloatArray, FloatArray]) -> tuple[FloatArray, FloatArray]:  # fmt: skip
+        """:meth:`_edge_bisect` of both edges of each window at once (``lo``, ``hi``: (th_in, th_out) each), in one
+        predicate call per step instead of two; the same headings."""
+        n = len(px)
+        both = self._edge_bisect(np.concatenate([px, px]), np.concatenate([py, py]),
+                                 np.concatenate([lo[0], hi[0]]), np.concatenate([lo[1], hi[1]]))  # fmt: skip
+        return both[:n], both[n:]
+
     def _build_relaxed(self) -> None:
         """Windows of headings per position and a 2-D search with the gauge of their motion directions.
 
@@ -1148,8 +1157,8 @@ class ShortestPathField:
             kb = np.argmax(ends[:, ii, jj], axis=0)
             px, py = self.x0 + ii * h, self.y0 + jj * h
             th_a, th_b = self.theta[ka], self.theta[kb]
-            lo = self._edge_bisect(px, py, th_a, th_a + wrap_angle(self.theta[(ka - 1) % n] - th_a))
-            hi = self._edge_bisect(px, py, th_b, th_b + wrap_angle(self.theta[(kb + 1) % n] - th_b))
+            lo, hi = self._edges_bisect(px, py, (th_a, th_a + wrap_angle(self.theta[(ka - 1) % n] - th_a)),
+                                        (th_b, th_b + wrap_angle(self.theta[(kb + 1) % n] - th_b)))  # fmt: skip
             width = np.mod(hi - lo, 2 * np.pi)
             half[ii, jj] = np.minimum(width / 2, np.pi / 2)
             centre[ii, jj] = lo + width / 2
@@ -1235,12 +1244,10 @@ class ShortestPathField:
         centre, half = np.zeros(len(p)), np.full(len(p), np.pi / 2)
         part = ~full
         if part.any():
-            lo, hi = (
-                self._edge_bisect(p[part, 0], p[part, 1],
-                                  seed[part] + sgn * np.where(k > 0, steps[np.maximum(k - 1, 0)], 0.0),
-                                  seed[part] + sgn * steps[k])
+            lo, hi = self._edges_bisect(p[part, 0], p[part, 1], *(
+                (seed[part] + sgn * np.where(k > 0, steps[np.maximum(k - 1, 0)], 0.0), seed[part] + sgn * steps[k])
                 for sgn, k in ((-1.0, edges[0][part]), (1.0, edges[1][part]))
-            )
+            ))  # fmt: skip
             centre[part] = (lo + hi) / 2
             half[part] = np.minimum((hi - lo) / 2, np.pi / 2)
         return centre, half
