@@ -154,7 +154,11 @@ def zigzag_drives(start: PoseLike, chain: FloatArray, windows: Windows,
             continue
         if depth >= max_splits:
             return None
-        todo[:0] = [(a, mid, depth + 1), (mid, b, depth + 1)]
+        halves = [(a, mid, depth + 1), (mid, b, depth + 1)]
+        new = np.asarray([(p + q) / 2 for p, q, _ in halves])  # both halves' windows in one call
+        for (mx, my), c, w in zip(new.tolist(), *windows(new), strict=True):
+            cache.setdefault((mx, my), (float(c), float(w)))
+        todo[:0] = halves
     return drives
 
 
