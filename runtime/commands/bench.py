@@ -17,6 +17,7 @@ TOPICS = {
     "soak": "bench.soak",
     "compare": "bench.compare_campaigns",
     "bearing-noise": "bench.bearing_noise",
+    "planner": "bench.planner",
 }
 
 
