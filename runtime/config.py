@@ -385,7 +385,7 @@ class SupervisorSection(_Section, frozen=True):
     plan_margin_rad: Annotated[float, Meta(ge=0, le=0.3), knob(
         "shortest: plan inside Q shrunk by this (beacons this far inside the FOV limits)")] = 0.02
     plan_resolution_m: Annotated[float, Meta(ge=0.01, le=0.2), knob(
-        "shortest: lattice spacing of the planner (about 1 s to plan a goal)")] = 0.04
+        "shortest: lattice spacing of the planner (about 2 s of CPU to plan a goal)")] = 0.04
     plan_zigzag_leg_m: Annotated[float, Meta(ge=0, le=2), knob(
         "shortest: also plan the zigzag near the shortest length (control.zigzag), legs up to this; 0: off")] = 0.0
     plan_whole_beacons: Annotated[bool, knob(
