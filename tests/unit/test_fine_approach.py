@@ -91,10 +91,10 @@ def test_with_the_tilted_return_a_robot_far_enough_behind_walks_straight_to_the_
 def test_the_return_tilt_is_the_straight_way_to_the_goal_inside_the_window() -> None:
     # behind the goal (e_lon < 0) after a backward shift, 2 cm to the left: β = −atan(0.02 / −0.1) = +0.197
     beta = fa.return_tilt(-0.1, 0.02, -1.0, (-0.25, 0.25))
-    assert beta == pytest.approx(math.atan(0.2))
+    assert beta is not None and beta == pytest.approx(math.atan(0.2))
     # walking forwards at θ* + β from there moves (cos β, −sin β) per metre: onto the goal
-    s = 0.1 / math.cos(beta)  # type: ignore[arg-type]
-    assert (-0.1 + s * math.cos(beta), 0.02 - s * math.sin(beta)) == pytest.approx((0.0, 0.0), abs=1e-12)  # type: ignore[arg-type]
+    s = 0.1 / math.cos(beta)
+    assert (-0.1 + s * math.cos(beta), 0.02 - s * math.sin(beta)) == pytest.approx((0.0, 0.0), abs=1e-12)
     assert fa.return_tilt(-0.1, 0.05, -1.0, (-0.25, 0.25)) is None  # atan(0.5) is outside the window
     assert fa.return_tilt(0.1, 0.02, -1.0, (-0.25, 0.25)) is None  # not yet past the goal's line
     assert fa.return_tilt(-0.1, 0.02, -1.0, (0.0, 0.0)) is None  # tilted_return off: an empty window
