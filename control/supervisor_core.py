@@ -101,7 +101,8 @@ def observation(
     The age is that of the *frame* behind the pose (``frame_stamp_ns``): older than ``max_age_s``, missing, or
     invalid for a reason other than the landmark (stale or missing upstream input) → not fresh (HOLD). Invalid
     because the landmark is not usable in a fresh frame (:data:`LANDMARK_NOT_SEEN`) → fresh but not visible
-    (emergency). Valid and fresh → the pose, also outside Q (the state machine decides what that means).
+    (emergency) when the bearings of a fresh frame say what it shows; without them, not fresh. Valid and fresh →
+    the pose, also outside Q (the state machine decides what that means).
     ``bearings``: the newest bearings; its per-beacon ``seen_zeta`` becomes the observation's ``seen`` when its
     frame is at most ``max_age_s`` old (what the search turns by).
     """
@@ -114,8 +115,10 @@ def observation(
     if pose.valid:
         q = (float(pose.x_m), float(pose.y_m), float(pose.theta_rad))  # type: ignore[arg-type]
         return Observation(t_s, q, True, True, mean_bearing_rad, frame_t_s=pose.frame_stamp_ns / 1e9, seen=seen)
-    if pose.status in LANDMARK_NOT_SEEN:
+    if pose.status in LANDMARK_NOT_SEEN and seen is not None:
         return Observation(t_s, None, True, False, mean_bearing_rad, seen=seen)
+    # a refused frame whose content is not here (its bearings message lost or late on a starved machine): what
+    # it shows is unknown, and read as "no beacon" the search would sweep blindly — wait for the next frame
     return Observation(t_s, None, False, False, mean_bearing_rad)
 
 

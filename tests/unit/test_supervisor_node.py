@@ -180,9 +180,12 @@ def test_stale_missing_or_invalid_input_is_not_fresh() -> None:
 
 
 def test_landmark_statuses_mean_fresh_but_not_visible() -> None:
+    frame = partial_bearings((1.9, None, None), T0)  # what the refused frame shows
     for status in ("MISSING_BEACON", "AT_IMAGE_EDGE", "NOT_INVERTIBLE", "OUT_OF_ORDER"):
-        obs = sc.observation(pose_msg(None, T0, status=status), T0, MAX_AGE_S)
+        obs = sc.observation(pose_msg(None, T0, status=status), T0, MAX_AGE_S, None, frame)
         assert obs.fresh and not obs.visible and obs.q is None, status
+        # without the frame's bearings what it shows is unknown: not fresh (hold), not "nothing seen"
+        assert not sc.observation(pose_msg(None, T0, status=status), T0, MAX_AGE_S).fresh, status
 
 
 def test_the_age_is_that_of_the_frame_behind_the_pose() -> None:
@@ -348,6 +351,27 @@ def test_a_stale_frame_report_does_not_hide_the_beacons_the_last_frame_showed() 
         t = T0 + int(k / 30 * 1e9)
         core.add_bearings(partial_bearings((math.pi / 2 - 0.465, None, None), t, seq=k))
         core.add_bearings(Bearings(**header(k, t), status="STALE_FRAME", frame_seq=k, frame_stamp_ns=t))
+        step = core.step(pose_msg(None, t, status="MISSING_BEACON", seq=k), t)
+    assert step is not None and step.state["mode"] == "emergency_rotate"
+    assert step.state["tried"][0] == "BEACONS_RIGHT" and step.command["turn_radps"] < 0, step.state
+
+
+def test_a_refused_frame_without_its_bearings_holds_instead_of_sweeping_blindly() -> None:
+    """A starved machine: the pose node's report of a refused frame arrives, its bearings message does not (lost
+    or late). What the frame shows is unknown: hold still — read as "no beacon in the image" the search swept a
+    full turn the wrong way (CI failure at test_up_sim's search start (-0.083, -1.93, 0.308)). Once the
+    bearings arrive, the search turns the way they say."""
+    core = sup.core_for(CFG)
+    core.set_plan(sup.plan_for(CFG, pose=GOAL))
+    for k in range(10):
+        t = T0 + int(k / 30 * 1e9)
+        step = core.step(pose_msg(None, t, status="MISSING_BEACON", seq=k), t)
+        assert step.state["mode"] == "hold" and step.command["stop"], step.state
+        assert not step.state["tried"], step.state
+    step = None
+    for k in range(10, 40):
+        t = T0 + int(k / 30 * 1e9)
+        core.add_bearings(partial_bearings((math.pi / 2 - 0.465, None, None), t, seq=k))
         step = core.step(pose_msg(None, t, status="MISSING_BEACON", seq=k), t)
     assert step is not None and step.state["mode"] == "emergency_rotate"
     assert step.state["tried"][0] == "BEACONS_RIGHT" and step.command["turn_radps"] < 0, step.state
