@@ -79,6 +79,18 @@ class State(StrEnum):
 MOVING = (State.F1, State.F2)
 Planner = Callable[[tuple[float, float, float]], np.ndarray | None]
 """A path planner for the short controller: a pose → the path's poses (N, 3) to the goal, or None."""
+
+
+@dataclass(frozen=True)
+class PathQuery:
+    """A question the state machine asks its planner: the path from ``q``, asked at ``t_s``. The state machine
+    never calls the planner itself (a zigzag query takes up to a quarter of a second, longer than the driver's
+    deadman): whoever runs it (``control.supervisor_core``) answers with :meth:`Supervisor.answer`, and
+    ``ident`` tells the answer to this question from a late one to a question given up."""
+
+    ident: int
+    q: tuple[float, float, float]
+    t_s: float
 SEARCHING = (State.EMERGENCY_STOP, State.EMERGENCY_ROTATE, State.RECOVER)
 
 
@@ -157,6 +169,7 @@ class SupervisorParams:
     track_view_margin_rad: float = 0.015  # walking, turn so the bearings that far ahead stay this far inside Q
     track_max_plans: int = 3
     track_replan_s: float = 2.0
+    track_query_timeout_s: float = 2.0  # standing for a path's answer at most this long, then f̂₂ walks on
     track_max_segments: int = 120  # a path of more rotate/walk pieces (cusps near the landmark) is left to f̂₂
     escape_input: tuple[float, float] = (0.0, 0.2)  # u₃ = (α₁ m/s, α₂ rad/s) of eq. 39, used where f̄₂ vanishes (on W^c)
     experimental: ExperimentalParams = field(default_factory=ExperimentalParams)
@@ -190,6 +203,8 @@ class SupervisorParams:
             raise ControlError("the fine approach (fine.radius_m > 0) needs settle_dwell_s > 0: it plans from SETTLE")
         if not 0 < self.edge_guard_factor < 1:
             raise ControlError(f"edge_guard_factor must lie in (0, 1), got {self.edge_guard_factor}")
+        if not self.track_query_timeout_s > 0:
+            raise ControlError(f"track_query_timeout_s must be > 0, got {self.track_query_timeout_s}")
         if not (np.isfinite(self.track_horizon_s) and self.track_horizon_s > 0 and self.track_replan_s >= 0):
             raise ControlError(f"track_horizon_s must be > 0 and track_replan_s ≥ 0, got {self.track_horizon_s}, "
                                f"{self.track_replan_s}")  # fmt: skip
@@ -365,6 +380,9 @@ class Supervisor:
         self.nav = nav
         self.sigma = sigma
         self.planner: Planner | None = None
+        self.query: PathQuery | None = None  # the question to the planner not answered yet (see PathQuery)
+        self._answer: tuple[int, np.ndarray | None] | None = None
+        self._queries = 0
         self._m = _Memory()
         self._sent: list[tuple[float, float, float]] = []  # (t_s, forward m/s, turn rad/s) actually commanded
         self._qf: tuple[float, float, float] | None = None  # filtered pose at frame time _qf_t
@@ -383,6 +401,7 @@ class Supervisor:
         short controller's paths (q → poses (N, 3) to the goal, or None), tracked from where Q is entered."""
         self.nav, self.sigma, self.planner = nav, sigma, planner
         self._m = _Memory(state=State.F2, entered_s=t_s, sigma_sign=0.0)
+        self.query, self._answer = None, None
         self._qf = None
         self._seen_t = None
         self._search = _Search()
@@ -390,9 +409,19 @@ class Supervisor:
     def set_planner(self, planner: Planner | None) -> None:
         """Paths to the current goal became available (or went away): tracked from the next F2 step on."""
         self.planner = planner
+        self.query, self._answer = None, None
+
+    def answer(self, ident: int, path: np.ndarray | None) -> bool:
+        """The planner's answer to the question ``ident`` (:attr:`query`): used at the next step. An answer to a
+        question given up or replaced (left F2, timed out, a new goal) is dropped: returns False."""
+        if self.query is None or self.query.ident != ident:
+            return False
+        self._answer = (ident, path)
+        return True
 
     def clear_goal(self) -> None:
         self._m = _Memory()
+        self.query, self._answer = None, None
         self._search = _Search()
 
     def search_report(self) -> SearchReport:
@@ -499,6 +528,7 @@ class Supervisor:
 
     def _go(self, state: State, t_s: float, **kw: object) -> None:
         self._m = replace(self._m, state=state, entered_s=t_s, **kw)  # type: ignore[arg-type]
+        self.query, self._answer = None, None  # a path asked for from F2 is moot elsewhere
 
     @staticmethod
     def _stop(state: State, reason: str, **kw: Unpack[_Telemetry]) -> Decision:
@@ -610,12 +640,22 @@ class Supervisor:
             and m.track_plans < p.track_max_plans
             and t - m.track_last_plan_s >= p.track_replan_s
         ):
-            path = self.planner(qc)
+            asked, answer = self.query, self._answer
+            if asked is None:  # ask, and stand: the path starts where the robot stands when it comes
+                self._queries += 1
+                self.query = PathQuery(self._queries, qc, t)
+                return Decision(State.F2, True, 0.0, 0.0, "asked for the path from here: standing", **tele)
+            if answer is None and t - asked.t_s <= p.track_query_timeout_s:
+                return Decision(State.F2, True, 0.0, 0.0, "waiting for the path from here", **tele)
+            path = answer[1] if answer is not None else None  # given up after track_query_timeout_s: f̂₂
+            self.query, self._answer = None, None
             # a query that found no path (from outside the planner's shrunk Q, at its edge, where a fallback
             # leaves the robot) does not use up the goal's plans: f̂₂ walks inwards and the next query, after
             # track_replan_s, usually finds one
             plans = m.track_plans + (path is not None)
             self._m = m = replace(m, track_plans=plans, track_last_plan_s=t)
+            if answer is None:
+                self._m = m = replace(m, track_note=f"no answer to the path query in {p.track_query_timeout_s:g} s")
             plan = pt.plan(path, p.track) if path is not None and len(path) >= 2 else None
             if plan is not None and 0 < len(plan.segments) <= p.track_max_segments:
                 self._go(State.TRACK, t, track_plan=plan)

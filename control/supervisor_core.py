@@ -11,6 +11,7 @@ Times are monotonic nanoseconds given by the caller.
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections import deque
 from dataclasses import dataclass
@@ -21,7 +22,16 @@ import numpy as np
 from control.gait_levels import GaitLevels, quantise
 from control.goal import GoalPlan, GoalRefusedError, GoalSettings, add_paths, plan_goal, snapshot_bearings
 from control.pose_estimate import NOT_INVERTIBLE, BearingsLike
-from control.supervisor import Decision, Observation, SearchReport, State, Supervisor, SupervisorParams
+from control.supervisor import (
+    Decision,
+    Observation,
+    PathQuery,
+    Planner,
+    SearchReport,
+    State,
+    Supervisor,
+    SupervisorParams,
+)
 
 STATUS_OK = "OK"
 
@@ -83,6 +93,9 @@ class CoreSettings:
     goal: GoalSettings
     levels: GaitLevels
     max_pose_age_s: float
+    # a path query's answer is used no sooner than this after it was asked: what the twin takes the planner's
+    # time to be, and the process the least it waits (so that the two agree while the planner keeps up)
+    path_query_latency_s: float = 0.0
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -171,10 +184,26 @@ class Step:
 
 
 PathsMode = Literal["now", "background", "manual"]
-"""When the short controller's paths to a goal are built (about a second): ``now`` with the goal (the twin,
-tests), ``background`` in a thread while the paper's controller starts (the supervisor process: planning must
-not stall the loop or the goal's reply), ``manual`` only when :meth:`SupervisorCore.attach_paths` is called
-(replay: at the step the recording says they became ready)."""
+"""When the short controller's paths to a goal are built (about a second), and its path queries answered:
+``now`` with the goal, and each query when asked (the twin, tests: the answer is used
+``path_query_latency_s`` later on the caller's clock); ``background`` in a thread while the paper's controller
+starts, each query in a thread (the supervisor process: planning must not stall the loop, the goal's reply or
+the driver's deadman); ``manual`` only when :meth:`SupervisorCore.attach_paths` and
+:meth:`SupervisorCore.answer_query` are called (replay: at the steps the recording says)."""
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class _Asked:
+    """A path query being answered: the question, the planner it went to, the earliest step to use the answer
+    at (asked + ``path_query_latency_s``), and the answer once ``done``."""
+
+    query: PathQuery
+    planner: Planner
+    ready_ns: int
+    path: np.ndarray | None = None
+    done: bool = False
 
 
 class SupervisorCore:
@@ -201,6 +230,8 @@ class SupervisorCore:
         self._mean_bearing: float | None = None
         self._latest_bearings: BearingsLike | None = None
         self._bearings_seq: int | None = None
+        self._asked: _Asked | None = None
+        self.path_answers = 0  # path queries answered so far (ControllerState.path_answers: replay answers there)
         self._lock = threading.Lock()
 
     # -- inputs
@@ -245,6 +276,51 @@ class SupervisorCore:
         threading.Thread(
             target=lambda: self._paths_ready(add_paths(plan, goal_settings)), name="path-planner", daemon=True
         ).start()
+
+    def answer_query(self) -> bool:
+        """Answer the pending path query now (mode ``manual``: replay, at the step the recording answered it);
+        False when there is none."""
+        asked = self._asked
+        if asked is None:
+            return False
+        self._asked = None
+        self.path_answers += 1
+        self.supervisor.answer(asked.query.ident, asked.planner(asked.query.q))
+        return True
+
+    def _take_answer(self, now_ns: int) -> None:
+        with self._lock:
+            asked = self._asked
+            if asked is None or not asked.done or now_ns < asked.ready_ns:
+                return
+            self._asked = None
+        self.path_answers += 1
+        self.supervisor.answer(asked.query.ident, asked.path)
+
+    def _dispatch(self, now_ns: int) -> None:
+        """Send the state machine's new path question (if any) to its planner, by :data:`PathsMode`."""
+        query, planner = self.supervisor.query, self.supervisor.planner
+        if query is None or planner is None:
+            self._asked = None  # given up (or none): a late answer is dropped
+            return
+        if self._asked is not None and self._asked.query.ident == query.ident:
+            return
+        asked = _Asked(query, planner, now_ns + round(self.settings.path_query_latency_s * 1e9))
+        self._asked = asked
+        if self.paths_mode == "now":
+            asked.path, asked.done = planner(query.q), True
+        elif self.paths_mode == "background":
+            threading.Thread(target=self._answer_in_background, args=(asked,), name="path-query",
+                             daemon=True).start()  # fmt: skip
+
+    def _answer_in_background(self, asked: _Asked) -> None:
+        try:
+            path = asked.planner(asked.query.q)
+        except Exception:  # a planner bug must not leave the robot standing: no path → f̂₂
+            log.exception("path query from %s failed", asked.query.q)
+            path = None
+        with self._lock:
+            asked.path, asked.done = path, True
 
     def request_goal(self, goal: GoalLike, now_ns: int) -> dict[str, Any]:
         """Handle a goal request; returns the GoalReply fields. The goal takes effect at the next step."""
@@ -292,10 +368,12 @@ class SupervisorCore:
             self.supervisor.set_planner(ready.path_from)
             self.planner_ready = True
             self._last_moving = None
+        self._take_answer(now_ns)
         obs = observation(pose, now_ns, self.settings.max_pose_age_s, mean_bearing, latest_bearings)
         if obs.q is not None and self.plan is not None and not bool(self.plan.nav.inside([obs.q])[0]):
             self.outside_q += 1  # the camera sees the beacons, from outside Q: the state machine searches
         decision = self.supervisor.step(obs)
+        self._dispatch(now_ns)
         frame_stamp = pose.frame_stamp_ns if pose is not None else None
         command = gait_command_fields(decision, self.settings.levels, frame_stamp)
         command["replayed"] = bool(pose.replayed) if pose is not None else False  # the driver decides on it
@@ -321,6 +399,7 @@ class SupervisorCore:
             "step_ns": now_ns,
             "bearings_seq": bearings_seq,
             "planner": self.planner_ready,
+            "path_answers": self.path_answers,
         }
         return Step(decision, state, command)
 

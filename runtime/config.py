@@ -404,6 +404,11 @@ class SupervisorSection(_Section, frozen=True):
     )] = 0.05
     track_slow_every_walk: Annotated[bool, knob(
         "shortest: slow down before the end of every walk (false: of the path's last walk only)")] = False
+    track_query_latency_s: Annotated[float, Meta(ge=0, le=2), knob(
+        "shortest: a path query's answer is used no sooner than this after it was asked, the robot standing "
+        "meanwhile (the twin's model of the planner's time; the process answers in a thread)")] = 0.3
+    track_query_timeout_s: Annotated[float, Meta(gt=0, le=10), knob(
+        "shortest: a path query unanswered this long is given up (the paper's controller walks on)")] = 2.0
     nav_k: Annotated[int, Meta(ge=1, le=8), knob("navigation function exponent k (§II-B)")] = 1
     nav_kappa: Annotated[Positive, knob(
         "kappa of phi = phibar / (kappa + phibar); 1000 puts the workspace around phi ~ 0.5")] = 1000.0

@@ -181,6 +181,8 @@ def replay_supervisor(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str
             fed = max(fed, st.bearings_seq)
         if st.planner and not core.planner_ready:
             core.attach_paths()
+        while st.path_answers > core.path_answers and core.answer_query():
+            pass  # the path queries the recording had answered by this step
         pose = c.pose_by_seq.get(st.pose_seq) if st.pose_seq is not None else None
         step = core.step(pose, st.step_ns)
         t = (st.step_ns - t0_ns) / 1e9

@@ -83,7 +83,7 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
                      "edge_guard_rad", "actuation_lag_s", "settle_dwell_s", "pose_filter_gain", "sweep_turn_radps",
                      "search_max_turn_rad", "search_margin_rad", "recover_speed_mps", "recover_max_distance_m",
                      "recover_timeout_s", "sidestep_trigger_rad", "track_max_segments", "track_view_margin_rad",
-                     "sidestep_max_m", "sidestep_max_uses", "refusal_hold_s"),
+                     "sidestep_max_m", "sidestep_max_uses", "refusal_hold_s", "track_query_timeout_s"),
         min_dwell_f1_s=s.f1_timeout_s,
         emergency_stop_s=s.emergency_after_s,
         recover_turn_radps=min(s.recover_turn_radps, cfg.gait.max_turn_radps),
@@ -157,7 +157,8 @@ def plan_for(cfg: RobotConfig, *, pose: Any = None, zeta_goal: Any = None) -> Go
 def core_settings(cfg: RobotConfig) -> CoreSettings:
     """Everything :class:`~control.supervisor_core.SupervisorCore` needs, from the configuration."""
     levels = gait_levels(cfg.gait)
-    return CoreSettings(supervisor_params(cfg), goal_settings(cfg), levels, cfg.supervisor.max_pose_age_s)
+    return CoreSettings(supervisor_params(cfg), goal_settings(cfg), levels, cfg.supervisor.max_pose_age_s,
+                        path_query_latency_s=cfg.supervisor.track_query_latency_s)
 
 
 def core_for(cfg: RobotConfig, paths: PathsMode = "now") -> SupervisorCore:

@@ -5,6 +5,7 @@ unless its bus is the simulated backend. Each stage runs the core its process ru
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -64,9 +65,12 @@ def replayed_command(tmp_path: Path, frame_source: str) -> GaitCommand:
     pose = decode(encode(PoseEstimate(**header(0, T0 + 2000), **pose_fields)), PoseEstimate)
     assert pose.valid
     core = core_for(CFG)
+    core.settings = replace(core.settings, path_query_latency_s=0.0)  # the path's answer at the next step
     core.set_plan(core.plan_goal(pose=tuple(CFG.supervisor.goal)))
-    step = core.step(pose, T0 + 3000)
-    command = decode(encode(GaitCommand(**header(0, T0 + 3000), **step.command)), GaitCommand)
+    asked = core.step(pose, T0 + 3000)
+    assert asked.command["stop"] and asked.command["replayed"], "standing for the path: still marked"
+    step = core.step(pose, T0 + 4000)
+    command = decode(encode(GaitCommand(**header(0, T0 + 4000), **step.command)), GaitCommand)
     assert not command.stop and (command.speed_level or command.turn_radps), "the supervisor wants to move"
     return command
 

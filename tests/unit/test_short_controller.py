@@ -14,13 +14,22 @@ from control.camera_map import LINEAR_LANDMARK, camera_map
 from control.errors import ControlError
 from control.fine_approach import FineParams
 from control.goal import GoalSettings, plan_goal
-from control.supervisor import Observation, State, Supervisor, SupervisorParams
+from control.supervisor import Decision, Observation, State, Supervisor, SupervisorParams
 
 GOAL = (0.0, -1.6, 0.0)
 SETTINGS = GoalSettings(LINEAR_LANDMARK, fov_half_rad=0.5, d_max_m=4.0, nav_k=1, nav_kappa=1000.0, sigma="sigma3",
                         sigma_order=2, controller="shortest")  # fmt: skip
 DT = 1 / 30
 PARAMS = SupervisorParams(settle_dwell_s=0.5, fine=FineParams(radius_m=0.08))
+
+
+def step(sup: Supervisor, obs: Observation) -> Decision:
+    """One step, its path question (if it asked one) answered at once, used at the next step — what
+    ``control.supervisor_core`` does with a latency of 0 (its own tests cover the latency and the thread)."""
+    d = sup.step(obs)
+    if sup.query is not None and sup.planner is not None:
+        sup.answer(sup.query.ident, sup.planner(sup.query.q))
+    return d
 
 
 def run(start: tuple[float, float, float], controller: str, steps: int = 6000) -> tuple[float, list[State], bool]:
@@ -33,7 +42,7 @@ def run(start: tuple[float, float, float], controller: str, steps: int = 6000) -
         z = camera_map(q, LINEAR_LANDMARK)
         obs = Observation(k * DT, (float(q[0]), float(q[1]), float(q[2])), True, True, float(np.mean(z)),
                           seen=(float(z[0]), float(z[1]), float(z[2])))  # fmt: skip
-        d = sup.step(obs)
+        d = step(sup, obs)
         states.append(d.state)
         if d.state in (State.DONE, State.FAILED):
             break
@@ -60,7 +69,10 @@ def test_without_a_path_from_here_the_paper_controller_takes_the_goal() -> None:
     sup = Supervisor(None, None, PARAMS)
     sup.set_goal(plan.nav, plan.sigma, 0.0, lambda q: None)
     z = camera_map(np.asarray((0.5, -2.5, 0.2)), LINEAR_LANDMARK)
-    d = sup.step(Observation(0.0, (0.5, -2.5, 0.2), True, True, 1.5, seen=tuple(float(v) for v in z)))  # type: ignore[arg-type]
+    obs = Observation(0.0, (0.5, -2.5, 0.2), True, True, 1.5, seen=tuple(float(v) for v in z))  # type: ignore[arg-type]
+    asked = step(sup, obs)
+    assert asked.state == State.F2 and asked.stop and "asked for the path" in asked.reason
+    d = step(sup, replace(obs, t_s=DT))
     assert d.state == State.F2 and not d.stop
 
 
@@ -74,9 +86,9 @@ def test_a_command_whose_bearings_would_leave_q_falls_back_to_f2() -> None:
     reasons = []
     for k in range(200):
         z = camera_map(q, LINEAR_LANDMARK)
-        d = sup.step(Observation(k * DT, tuple(q), True, True, 1.57, seen=tuple(float(v) for v in z)))  # type: ignore[arg-type]
+        d = step(sup, Observation(k * DT, tuple(q), True, True, 1.57, seen=tuple(float(v) for v in z)))  # type: ignore[arg-type]
         reasons.append(d.reason)
-        if d.state == State.F2:
+        if d.state == State.F2 and not d.stop:  # (step 0 stood, asking for the path)
             break
         q = q + DT * np.array([-math.sin(q[2]) * d.forward_mps, math.cos(q[2]) * d.forward_mps, d.turn_radps])
         assert plan.nav.inside(q[None, :])[0], "the certificate let the pose leave Q"
@@ -94,7 +106,9 @@ def test_walking_beside_the_edge_it_turns_to_keep_the_beacons_in_view() -> None:
     straight = np.array([q0, q0 + np.array([-math.sin(th), math.cos(th), 0.0])])  # one walk along the heading, 1 m
     sup = Supervisor(None, None, PARAMS)
     sup.set_goal(plan.nav, plan.sigma, 0.0, lambda q: straight)
-    d = sup.step(Observation(0.0, tuple(q0), True, True, float(np.mean(z)), seen=tuple(float(v) for v in z)))  # type: ignore[arg-type]
+    obs = Observation(0.0, tuple(q0), True, True, float(np.mean(z)), seen=tuple(float(v) for v in z))  # type: ignore[arg-type]
+    step(sup, obs)  # asks for the path, standing
+    d = step(sup, obs)
     assert d.state == State.TRACK and d.forward_mps > 0, d.reason
     h, margin = PARAMS.track_horizon_s, PARAMS.track_view_margin_rad
     assert d.turn_radps < 0  # right: a rotation by Δ moves every bearing to ζ − Δ
@@ -119,7 +133,7 @@ def test_a_query_that_finds_no_path_does_not_use_up_the_goals_plans() -> None:
     z = camera_map(np.asarray(q), LINEAR_LANDMARK)
     states = []
     for k in range(int(3 * params.track_replan_s / DT) + 2):
-        d = sup.step(Observation(k * DT, q, True, True, 1.5, seen=tuple(float(v) for v in z)))  # type: ignore[arg-type]
+        d = step(sup, Observation(k * DT, q, True, True, 1.5, seen=tuple(float(v) for v in z)))  # type: ignore[arg-type]
         states.append(d.state)  # the robot is held in place: only the planning is under test
     assert len(asked) == 3 and states[-1] == State.TRACK, (asked, states[-5:])
 

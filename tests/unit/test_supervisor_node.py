@@ -396,5 +396,14 @@ def test_the_default_controller_tracks_the_shortest_visible_path() -> None:
     assert cfg.supervisor.controller == "shortest"
     core = sup.core_for(cfg)
     core.set_plan(sup.plan_for(cfg, pose=GOAL))
-    step = core.step(pose_msg((0.3, -2.8, 0.0), T0), T0 + 10**6)
+    latency_ns = round(cfg.supervisor.track_query_latency_s * 1e9)
+    steps = []
+    for k in range(int(latency_ns / 1e9 * 30) + 3):  # 30 Hz, a fresh frame each step, the robot standing
+        t = T0 + int(k / 30 * 1e9)
+        steps.append(core.step(pose_msg((0.3, -2.8, 0.0), t, seq=k), t + 10**6))
+    waiting = [s for s in steps if s.state["path_answers"] == 0]
+    assert waiting and all(s.state["mode"] == "f2" and s.command["stop"] for s in waiting)  # stood for the path
+    assert (len(waiting) - 1) / 30 <= cfg.supervisor.track_query_latency_s <= len(waiting) / 30
+    step = steps[-1]
     assert step.state["mode"] == "track" and not step.command["stop"], step.state["reason"]
+    assert step.state["path_answers"] == 1
