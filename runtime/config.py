@@ -387,14 +387,14 @@ class SupervisorSection(_Section, frozen=True):
     plan_resolution_m: Annotated[float, Meta(ge=0.01, le=0.2), knob(
         "shortest: lattice spacing of the planner (about 2 s of CPU to plan a goal)")] = 0.04
     plan_zigzag_leg_m: Annotated[float, Meta(ge=0, le=2), knob(
-        "shortest: also plan the zigzag near the shortest length (control.zigzag), legs up to this; 0: off")] = 0.0
+        "shortest: also plan the zigzag near the shortest length (control.zigzag), legs up to this; 0: off")] = 0.3
     plan_whole_beacons: Annotated[bool, knob(
         "shortest: plan only where every beacon's whole height is in the image (near an outer beacon the vision "
         "refuses the frame: AT_IMAGE_EDGE)")] = True
     plan_vertical_margin_rad: Annotated[float, Meta(ge=0, le=0.3), knob(
         "shortest: ... with this much pitch to spare above and below")] = 0.05
     track_max_segments: Annotated[int, Meta(ge=1, le=1000), knob(
-        "shortest: a planned path of more rotate/walk pieces than this is left to the paper's controller")] = 120
+        "shortest: a planned path of more rotate/walk pieces than this is left to the paper's controller")] = 250
     track_view_margin_rad: Annotated[float, Meta(ge=0, le=0.3), knob(
         "shortest: walking, turn so the bearings 0.15 s ahead stay this far inside the FOV limits")] = 0.015
     track_rotate_radps: Annotated[Positive, knob(
@@ -454,7 +454,7 @@ class SupervisorSection(_Section, frozen=True):
     fine_max_tilt_rad: Annotated[float, Meta(gt=0, le=0.5), knob(
         "... tilting the heading at most this much to shift sideways")] = 0.2
     fine_tilted_return: Annotated[bool, knob(
-        "... and walking back to the goal on a tilt too (a V: about half the path); false: straight back")] = False
+        "... and walking back to the goal on a tilt too (a V: about half the path); false: straight back")] = True
     fine_attempts: Annotated[int, Meta(ge=1, le=20), knob(
         "... planning at most this many times, then the goal tolerances decide")] = 4
 
