@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -93,9 +94,11 @@ class CoreSettings:
     goal: GoalSettings
     levels: GaitLevels
     max_pose_age_s: float
-    # a path query's answer is used no sooner than this after it was asked: what the twin takes the planner's
-    # time to be, and the process the least it waits (so that the two agree while the planner keeps up)
+    # a path query's answer is used no sooner than this after it was asked, and a goal's paths no sooner than
+    # path_build_latency_s after the goal: what the twin takes the planner's time to be, and the least the
+    # process waits (so that the two agree while the planner keeps up)
     path_query_latency_s: float = 0.0
+    path_build_latency_s: float = 0.0
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -218,7 +221,10 @@ class SupervisorCore:
         self.settings = settings
         self.paths_mode: PathsMode = paths
         self.planner_ready = False
-        self._ready_paths: GoalPlan | None = None  # built in the background, adopted at the next step
+        self._ready_paths: GoalPlan | None = None  # built in the background, adopted at the next step ...
+        self._paths_not_before_ns = 0  # ... at or after this (the goal's step + path_build_latency_s)
+        self.build_s: float | None = None  # how long the last goal's paths took to build (s of wall time)
+        self.query_s: float | None = None  # how long the last path query took
         self.params = settings.params
         self.supervisor = Supervisor(None, None, self.params)
         self.plan: GoalPlan | None = None
@@ -273,9 +279,14 @@ class SupervisorCore:
         if self.settings.goal.controller != "shortest" or plan.paths is not None:
             return
         goal_settings = self.settings.goal
-        threading.Thread(
-            target=lambda: self._paths_ready(add_paths(plan, goal_settings)), name="path-planner", daemon=True
-        ).start()
+
+        def build() -> None:
+            t0 = time.monotonic()
+            built = add_paths(plan, goal_settings)
+            self.build_s = time.monotonic() - t0
+            self._paths_ready(built)
+
+        threading.Thread(target=build, name="path-planner", daemon=True).start()
 
     def answer_query(self) -> bool:
         """Answer the pending path query now (mode ``manual``: replay, at the step the recording answered it);
@@ -314,11 +325,13 @@ class SupervisorCore:
                              daemon=True).start()  # fmt: skip
 
     def _answer_in_background(self, asked: _Asked) -> None:
+        t0 = time.monotonic()
         try:
             path = asked.planner(asked.query.q)
         except Exception:  # a planner bug must not leave the robot standing: no path → f̂₂
             log.exception("path query from %s failed", asked.query.q)
             path = None
+        self.query_s = time.monotonic() - t0
         with self._lock:
             asked.path, asked.done = path, True
 
@@ -354,15 +367,23 @@ class SupervisorCore:
         """Advance the state machine with the newest pose (or None) at ``now_ns``; return what to publish."""
         with self._lock:
             pending, self._pending = self._pending, None
-            ready, self._ready_paths = self._ready_paths, None
             mean_bearing = self._mean_bearing
             latest_bearings = self._latest_bearings
             bearings_seq = self._bearings_seq
+        latency_ns = round(self.settings.path_build_latency_s * 1e9)
         if pending is not None:
+            if self.paths_mode == "now" and pending.paths is not None and latency_ns > 0:
+                self._paths_ready(pending)  # built with the goal; used when the process would have them
+                pending = replace(pending, paths=None, fallback_paths=None)
             self.plan = pending
             planner = pending.path_from if pending.paths is not None else None
             self.supervisor.set_goal(pending.nav, pending.sigma, now_ns / 1e9, planner)
             self.planner_ready = planner is not None
+            self._paths_not_before_ns = now_ns + latency_ns if self.paths_mode != "manual" else 0
+        with self._lock:  # after the goal's step is known: paths built faster than the model wait for it
+            ready = None
+            if self._ready_paths is not None and now_ns >= self._paths_not_before_ns:
+                ready, self._ready_paths = self._ready_paths, None
         if ready is not None and ready.paths is not None and self.plan is not None and ready.nav is self.plan.nav:
             self.plan = ready  # the paths to the current goal are ready: tracked from the next F2 step
             self.supervisor.set_planner(ready.path_from)

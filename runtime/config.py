@@ -388,6 +388,9 @@ class SupervisorSection(_Section, frozen=True):
         "shortest: lattice spacing of the planner (about 2 s of CPU to plan a goal)")] = 0.04
     plan_zigzag_leg_m: Annotated[float, Meta(ge=0, le=2), knob(
         "shortest: also plan the zigzag near the shortest length (control.zigzag), legs up to this; 0: off")] = 0.3
+    plan_build_latency_s: Annotated[float, Meta(ge=0, le=30), knob(
+        "shortest: a goal's paths are used no sooner than this after the goal, the paper's controller walking "
+        "meanwhile (the twin's model of building them; the process builds them in a thread and logs the time)")] = 1.5
     plan_whole_beacons: Annotated[bool, knob(
         "shortest: plan only where every beacon's whole height is in the image (near an outer beacon the vision "
         "refuses the frame: AT_IMAGE_EDGE)")] = True

@@ -158,7 +158,8 @@ def core_settings(cfg: RobotConfig) -> CoreSettings:
     """Everything :class:`~control.supervisor_core.SupervisorCore` needs, from the configuration."""
     levels = gait_levels(cfg.gait)
     return CoreSettings(supervisor_params(cfg), goal_settings(cfg), levels, cfg.supervisor.max_pose_age_s,
-                        path_query_latency_s=cfg.supervisor.track_query_latency_s)
+                        path_query_latency_s=cfg.supervisor.track_query_latency_s,
+                        path_build_latency_s=cfg.supervisor.plan_build_latency_s)
 
 
 def core_for(cfg: RobotConfig, paths: PathsMode = "now") -> SupervisorCore:
@@ -241,6 +242,7 @@ def main(node: Node, *, idle: bool = False) -> int:
     timing = StepTiming()
     last_mode = ""
     driver_state = ""
+    planner_ready, answers = False, 0
     next_step = time.monotonic()
     latest: PoseEstimate | None = None
     while node.running:
@@ -260,6 +262,12 @@ def main(node: Node, *, idle: bool = False) -> int:
             node.log.info("timing", **timing.summary())
         mode = step.state["mode"]
         node.counters["pose_outside_q"] = core.outside_q
+        if core.planner_ready and not planner_ready:  # the twin models these times: compare them
+            node.log.info("paths ready", build_s=core.build_s, modelled_s=cfg.supervisor.plan_build_latency_s)
+        if core.path_answers > answers:
+            node.log.info("path query answered", query_s=core.query_s,
+                          modelled_s=cfg.supervisor.track_query_latency_s)  # fmt: skip
+        planner_ready, answers = core.planner_ready, core.path_answers
         node.heartbeat(healthy=True, status=mode)
         if mode != last_mode:
             node.log.info(

@@ -15,7 +15,7 @@ from runtime.config import load_config
 from runtime.messages import PoseEstimate
 from runtime.processes import supervisor as sup
 
-CFG = load_config(None)  # the default: the short controller
+CFG = load_config(None, ("supervisor.plan_build_latency_s=0",))  # the short controller, its paths at once
 GOAL = (0.0, -1.6, 0.0)
 START = (0.3, -2.8, 0.0)
 T0 = 10**12
@@ -116,3 +116,17 @@ def test_replay_answers_where_the_recording_says_and_steps_identically() -> None
         again = replay.step(pose(k), T0 + k * PERIOD_NS + 10**6)
         assert again.state == st.state and again.command == st.command, k
     assert recorded[-1].state["path_answers"] == 1
+
+
+def test_a_goals_paths_are_used_after_the_modelled_build_time_the_paper_controller_walking_meanwhile() -> None:
+    cfg = load_config(None)
+    build = cfg.supervisor.plan_build_latency_s
+    assert build > 0
+    c = sup.core_for(cfg)  # mode now: built with the goal, used when the process would have them
+    c.set_plan(sup.plan_for(cfg, pose=GOAL))
+    out = run(c, range(int(build * 30) + 20))
+    before = [s for s in out if not s.state["planner"]]
+    assert before and all(s.state["mode"] == "f2" and not s.command["stop"] for s in before)  # f̂₂ walks
+    early = [k for k in range(len(out)) if k * PERIOD_NS < round(build * 1e9)]  # the goal was adopted at step 0
+    assert len(before) == len(early), (len(before), len(early))
+    assert out[-1].state["mode"] == "track" and out[-1].state["path_answers"] == 1

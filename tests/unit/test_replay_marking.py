@@ -65,7 +65,7 @@ def replayed_command(tmp_path: Path, frame_source: str) -> GaitCommand:
     pose = decode(encode(PoseEstimate(**header(0, T0 + 2000), **pose_fields)), PoseEstimate)
     assert pose.valid
     core = core_for(CFG)
-    core.settings = replace(core.settings, path_query_latency_s=0.0)  # the path's answer at the next step
+    core.settings = replace(core.settings, path_query_latency_s=0.0, path_build_latency_s=0.0)  # paths at once
     core.set_plan(core.plan_goal(pose=tuple(CFG.supervisor.goal)))
     asked = core.step(pose, T0 + 3000)
     assert asked.command["stop"] and asked.command["replayed"], "standing for the path: still marked"

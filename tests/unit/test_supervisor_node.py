@@ -392,8 +392,8 @@ def test_a_visible_pose_beyond_the_range_barrier_walks_forwards_not_spins() -> N
 
 
 def test_the_default_controller_tracks_the_shortest_visible_path() -> None:
-    cfg = load_config(None)
-    assert cfg.supervisor.controller == "shortest"
+    assert load_config(None).supervisor.controller == "shortest"
+    cfg = load_config(None, ("supervisor.plan_build_latency_s=0",))  # the paths at once (test_path_queries: later)
     core = sup.core_for(cfg)
     core.set_plan(sup.plan_for(cfg, pose=GOAL))
     latency_ns = round(cfg.supervisor.track_query_latency_s * 1e9)

@@ -52,7 +52,7 @@ def test_sample_rotates_the_short_way_and_ends_on_the_goal_heading() -> None:
 @pytest.fixture(scope="module")
 def field() -> ShortestPathField:
     """The supervisor's planner field (Q shrunk by ``plan_margin_rad``, 4 cm lattice), zigzag off."""
-    cfg = load_config(None, ())
+    cfg = load_config(None, ("supervisor.plan_zigzag_leg_m=0",))  # (the default plans the zigzag, legs 0.3 m)
     paths = plan_for(cfg, pose=tuple(float(v) for v in cfg.supervisor.goal)).paths
     assert paths is not None
     return paths
