@@ -13,7 +13,9 @@ on a small machine would measure the machine), and writes
 
 Regions (``--region``): ``box`` — x ∈ [−2.5, 2.5] m, y ∈ [−4, −0.5] m, θ ∈ [−0.8, 0.8] rad in front of the
 landmark (beacons on the x axis, the robot looking along +y); ``disc`` — within 4 m of the landmark's middle
-beacon, in front of it (y ≤ −0.3 m), θ ∈ [−0.8, 0.8] rad.
+beacon, in front of it (y ≤ −0.3 m), θ ∈ [−0.8, 0.8] rad; ``uniform-q`` — uniform over the visibility set Q
+of the embedded defaults' navigation function, the draw of ``rhex-servo campaign stack --starts uniform-q``:
+with the same seed the first N starts are the campaign's first N, so the graph and the twin pair by start.
 """
 
 from __future__ import annotations
@@ -23,13 +25,14 @@ import json
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from runtime.figures import machine, stats
 from sim_backend.starts import draw_starts
 
-REGIONS = ("box", "disc")
+REGIONS = ("box", "disc", "uniform-q")
 
 
 def classify(code: int, outcome: dict[str, Any] | None) -> str:
@@ -133,6 +136,18 @@ def report(args: argparse.Namespace, summary: dict[str, Any], rows: list[dict[st
     return "\n".join(lines) + "\n"
 
 
+def inside_q(region: str, goal: tuple[float, float, float]) -> Callable[[tuple[float, float, float]], bool] | None:
+    """Q's predicate for ``uniform-q`` (the embedded defaults' navigation function for ``goal``), else None."""
+    if region != "uniform-q":
+        return None
+    from control.goal import plan_goal
+    from runtime.config import load_config
+    from runtime.processes.supervisor import goal_settings
+
+    nav = plan_goal(goal_settings(load_config(None)), pose=goal, with_paths=False).nav
+    return lambda q: bool(nav.inside([q])[0])
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="rhex-servo bench start-anywhere", description=__doc__.split("\n")[0])
     p.add_argument("--runs", type=int, default=24)
@@ -153,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"{out / 'runs.jsonl'} exists (use --force to overwrite)")
     out.mkdir(parents=True, exist_ok=True)
     where = machine()
-    starts = draw_starts(args.runs, args.seed, args.region, (0.0, -1.6, 0.0), args.min_goal_distance_m)
+    goal = (0.0, -1.6, 0.0)
+    starts = draw_starts(args.runs, args.seed, args.region, goal, args.min_goal_distance_m, inside_q(args.region, goal))
     rows: list[dict[str, Any]] = []
     with (out / "runs.jsonl").open("w") as fh:
         for i, start in enumerate(starts, 1):
