@@ -170,6 +170,7 @@ class SupervisorParams:
     track_max_plans: int = 3
     track_replan_s: float = 2.0
     track_query_timeout_s: float = 2.0  # standing for a path's answer at most this long, then f̂₂ walks on
+    track_build_timeout_s: float = 10.0  # standing for a goal's paths (set_goal paths_coming) at most this long
     track_max_segments: int = 120  # a path of more rotate/walk pieces (cusps near the landmark) is left to f̂₂
     escape_input: tuple[float, float] = (0.0, 0.2)  # u₃ = (α₁ m/s, α₂ rad/s) of eq. 39, used where f̄₂ vanishes (on W^c)
     experimental: ExperimentalParams = field(default_factory=ExperimentalParams)
@@ -203,8 +204,9 @@ class SupervisorParams:
             raise ControlError("the fine approach (fine.radius_m > 0) needs settle_dwell_s > 0: it plans from SETTLE")
         if not 0 < self.edge_guard_factor < 1:
             raise ControlError(f"edge_guard_factor must lie in (0, 1), got {self.edge_guard_factor}")
-        if not self.track_query_timeout_s > 0:
-            raise ControlError(f"track_query_timeout_s must be > 0, got {self.track_query_timeout_s}")
+        if not (self.track_query_timeout_s > 0 and self.track_build_timeout_s > 0):
+            raise ControlError(f"track_query_timeout_s and track_build_timeout_s must be > 0, got "
+                               f"{self.track_query_timeout_s}, {self.track_build_timeout_s}")  # fmt: skip
         if not (np.isfinite(self.track_horizon_s) and self.track_horizon_s > 0 and self.track_replan_s >= 0):
             raise ControlError(f"track_horizon_s must be > 0 and track_replan_s ≥ 0, got {self.track_horizon_s}, "
                                f"{self.track_replan_s}")  # fmt: skip
@@ -383,6 +385,7 @@ class Supervisor:
         self.query: PathQuery | None = None  # the question to the planner not answered yet (see PathQuery)
         self._answer: tuple[int, np.ndarray | None] | None = None
         self._queries = 0
+        self._paths_wait_until: float | None = None  # standing on F2 for the goal's paths until then
         self._m = _Memory()
         self._sent: list[tuple[float, float, float]] = []  # (t_s, forward m/s, turn rad/s) actually commanded
         self._qf: tuple[float, float, float] | None = None  # filtered pose at frame time _qf_t
@@ -395,21 +398,27 @@ class Supervisor:
         return self._m.state
 
     def set_goal(
-        self, nav: NavigationFunction, sigma: Sigma, t_s: float, planner: Planner | None = None
+        self, nav: NavigationFunction, sigma: Sigma, t_s: float, planner: Planner | None = None,
+        paths_coming: bool = False,
     ) -> None:
         """A new goal: the navigation function and σ built for it; start on f̄₂ (§IV-A.4). ``planner``: the
-        short controller's paths (q → poses (N, 3) to the goal, or None), tracked from where Q is entered."""
+        short controller's paths (q → poses (N, 3) to the goal, or None), tracked from where Q is entered.
+        ``paths_coming`` (without a planner): they are being built — stand on F2 rather than walk the paper's
+        controller away from the shortest path, until :meth:`set_planner` or ``track_build_timeout_s``."""
         self.nav, self.sigma, self.planner = nav, sigma, planner
         self._m = _Memory(state=State.F2, entered_s=t_s, sigma_sign=0.0)
         self.query, self._answer = None, None
+        coming = paths_coming and planner is None
+        self._paths_wait_until = t_s + self.params.track_build_timeout_s if coming else None
         self._qf = None
         self._seen_t = None
         self._search = _Search()
 
     def set_planner(self, planner: Planner | None) -> None:
-        """Paths to the current goal became available (or went away): tracked from the next F2 step on."""
+        """Paths to the current goal became available (or there are none): tracked from the next F2 step on."""
         self.planner = planner
         self.query, self._answer = None, None
+        self._paths_wait_until = None
 
     def answer(self, ident: int, path: np.ndarray | None) -> bool:
         """The planner's answer to the question ``ident`` (:attr:`query`): used at the next step. An answer to a
@@ -634,6 +643,11 @@ class Supervisor:
         t = obs.t_s
         p, m = self.params, self._m
         qc = (float(q[0, 0]), float(q[0, 1]), float(q[0, 2]))
+        if self.planner is None and self._paths_wait_until is not None and m.state == State.F2:
+            if t <= self._paths_wait_until:
+                return Decision(State.F2, True, 0.0, 0.0, "waiting for the paths to the goal: standing", **tele)
+            self._paths_wait_until = None  # a build that never ends: the paper's controller takes the goal
+            self._m = m = replace(m, track_note=f"no paths to the goal in {p.track_build_timeout_s:g} s")
         if (
             self.planner is not None
             and m.state == State.F2

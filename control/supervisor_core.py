@@ -221,6 +221,7 @@ class SupervisorCore:
         self.settings = settings
         self.paths_mode: PathsMode = paths
         self.planner_ready = False
+        self.paths_built = False  # the current goal's path build has finished (with paths or without)
         self._ready_paths: GoalPlan | None = None  # built in the background, adopted at the next step ...
         self._paths_not_before_ns = 0  # ... at or after this (the goal's step + path_build_latency_s)
         self.build_s: float | None = None  # how long the last goal's paths took to build (s of wall time)
@@ -282,7 +283,11 @@ class SupervisorCore:
 
         def build() -> None:
             t0 = time.monotonic()
-            built = add_paths(plan, goal_settings)
+            try:
+                built = add_paths(plan, goal_settings)
+            except Exception:  # a planner bug must not leave the robot standing: no paths → the paper's
+                log.exception("building the paths to %s failed", plan.pose)
+                built = plan
             self.build_s = time.monotonic() - t0
             self._paths_ready(built)
 
@@ -372,23 +377,30 @@ class SupervisorCore:
             bearings_seq = self._bearings_seq
         latency_ns = round(self.settings.path_build_latency_s * 1e9)
         if pending is not None:
-            if self.paths_mode == "now" and pending.paths is not None and latency_ns > 0:
-                self._paths_ready(pending)  # built with the goal; used when the process would have them
+            shortest = self.settings.goal.controller == "shortest"
+            if self.paths_mode == "now" and shortest and latency_ns > 0:
+                self._paths_ready(pending)  # built with the goal (or none); used when the process would have them
                 pending = replace(pending, paths=None, fallback_paths=None)
             self.plan = pending
             planner = pending.path_from if pending.paths is not None else None
-            self.supervisor.set_goal(pending.nav, pending.sigma, now_ns / 1e9, planner)
+            self.supervisor.set_goal(pending.nav, pending.sigma, now_ns / 1e9, planner,
+                                     paths_coming=shortest and planner is None)  # fmt: skip
             self.planner_ready = planner is not None
+            self.paths_built = planner is not None or not shortest
             self._paths_not_before_ns = now_ns + latency_ns if self.paths_mode != "manual" else 0
         with self._lock:  # after the goal's step is known: paths built faster than the model wait for it
             ready = None
             if self._ready_paths is not None and now_ns >= self._paths_not_before_ns:
                 ready, self._ready_paths = self._ready_paths, None
-        if ready is not None and ready.paths is not None and self.plan is not None and ready.nav is self.plan.nav:
-            self.plan = ready  # the paths to the current goal are ready: tracked from the next F2 step
-            self.supervisor.set_planner(ready.path_from)
-            self.planner_ready = True
-            self._last_moving = None
+        if ready is not None and self.plan is not None and ready.nav is self.plan.nav:
+            self.paths_built = True
+            if ready.paths is not None:
+                self.plan = ready  # the paths to the current goal are ready: tracked from the next F2 step
+                self.supervisor.set_planner(ready.path_from)
+                self.planner_ready = True
+                self._last_moving = None
+            else:  # none (a goal too near Q's edge for the margin): the paper's controller, without waiting
+                self.supervisor.set_planner(None)
         self._take_answer(now_ns)
         obs = observation(pose, now_ns, self.settings.max_pose_age_s, mean_bearing, latest_bearings)
         if obs.q is not None and self.plan is not None and not bool(self.plan.nav.inside([obs.q])[0]):
@@ -420,6 +432,7 @@ class SupervisorCore:
             "step_ns": now_ns,
             "bearings_seq": bearings_seq,
             "planner": self.planner_ready,
+            "paths_built": self.paths_built,
             "path_answers": self.path_answers,
         }
         return Step(decision, state, command)

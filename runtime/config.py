@@ -389,8 +389,10 @@ class SupervisorSection(_Section, frozen=True):
     plan_zigzag_leg_m: Annotated[float, Meta(ge=0, le=2), knob(
         "shortest: also plan the zigzag near the shortest length (control.zigzag), legs up to this; 0: off")] = 0.3
     plan_build_latency_s: Annotated[float, Meta(ge=0, le=30), knob(
-        "shortest: a goal's paths are used no sooner than this after the goal, the paper's controller walking "
-        "meanwhile (the twin's model of building them; the process builds them in a thread and logs the time)")] = 1.5
+        "shortest: a goal's paths are used no sooner than this after the goal, the robot standing meanwhile "
+        "(the twin's model of building them; the process builds them in a thread and logs the time)")] = 1.5
+    track_build_timeout_s: Annotated[float, Meta(gt=0, le=120), knob(
+        "shortest: stand at most this long for a goal's paths, then the paper's controller takes the goal")] = 10.0
     plan_whole_beacons: Annotated[bool, knob(
         "shortest: plan only where every beacon's whole height is in the image (near an outer beacon the vision "
         "refuses the frame: AT_IMAGE_EDGE)")] = True

@@ -202,6 +202,9 @@ class ControllerState(Message, frozen=True, kw_only=True):
     planner: bool = False
     """The short controller's paths to the goal were in use at this step (they are built in the background
     after a goal; replay attaches them where the recording says)."""
+    paths_built: bool = False
+    """The goal's path build had finished by this step, with paths (``planner``) or without; the supervisor
+    stands on F2 until then (replay builds them at the same step)."""
     path_answers: U64 = 0
     """Path queries the supervisor had answered by this step (each answered in the background, used no sooner
     than ``[supervisor] track_query_latency_s`` after it was asked; replay answers where the recording says)."""

@@ -179,8 +179,8 @@ def replay_supervisor(c: _Collected, cfg: RobotConfig, t0_ns: int, robot_id: str
                 if b is not None:
                     core.add_bearings(b)
             fed = max(fed, st.bearings_seq)
-        if st.planner and not core.planner_ready:
-            core.attach_paths()
+        if (st.paths_built or st.planner) and not core.paths_built:
+            core.attach_paths()  # (a recording of an older version says only `planner`)
         while st.path_answers > core.path_answers and core.answer_query():
             pass  # the path queries the recording had answered by this step
         pose = c.pose_by_seq.get(st.pose_seq) if st.pose_seq is not None else None

@@ -83,7 +83,8 @@ def supervisor_params(cfg: RobotConfig) -> SupervisorParams:
                      "edge_guard_rad", "actuation_lag_s", "settle_dwell_s", "pose_filter_gain", "sweep_turn_radps",
                      "search_max_turn_rad", "search_margin_rad", "recover_speed_mps", "recover_max_distance_m",
                      "recover_timeout_s", "sidestep_trigger_rad", "track_max_segments", "track_view_margin_rad",
-                     "sidestep_max_m", "sidestep_max_uses", "refusal_hold_s", "track_query_timeout_s"),
+                     "sidestep_max_m", "sidestep_max_uses", "refusal_hold_s", "track_query_timeout_s",
+                     "track_build_timeout_s"),
         min_dwell_f1_s=s.f1_timeout_s,
         emergency_stop_s=s.emergency_after_s,
         recover_turn_radps=min(s.recover_turn_radps, cfg.gait.max_turn_radps),
@@ -242,7 +243,7 @@ def main(node: Node, *, idle: bool = False) -> int:
     timing = StepTiming()
     last_mode = ""
     driver_state = ""
-    planner_ready, answers = False, 0
+    built, answers = False, 0
     next_step = time.monotonic()
     latest: PoseEstimate | None = None
     while node.running:
@@ -262,12 +263,13 @@ def main(node: Node, *, idle: bool = False) -> int:
             node.log.info("timing", **timing.summary())
         mode = step.state["mode"]
         node.counters["pose_outside_q"] = core.outside_q
-        if core.planner_ready and not planner_ready:  # the twin models these times: compare them
-            node.log.info("paths ready", build_s=core.build_s, modelled_s=cfg.supervisor.plan_build_latency_s)
+        if core.paths_built and not built and core.build_s is not None:  # the twin models these times
+            node.log.info("paths ready", build_s=core.build_s, modelled_s=cfg.supervisor.plan_build_latency_s,
+                          paths=core.planner_ready)  # fmt: skip
         if core.path_answers > answers:
             node.log.info("path query answered", query_s=core.query_s,
                           modelled_s=cfg.supervisor.track_query_latency_s)  # fmt: skip
-        planner_ready, answers = core.planner_ready, core.path_answers
+        built, answers = core.paths_built, core.path_answers
         node.heartbeat(healthy=True, status=mode)
         if mode != last_mode:
             node.log.info(

@@ -118,7 +118,7 @@ def test_replay_answers_where_the_recording_says_and_steps_identically() -> None
     assert recorded[-1].state["path_answers"] == 1
 
 
-def test_a_goals_paths_are_used_after_the_modelled_build_time_the_paper_controller_walking_meanwhile() -> None:
+def test_a_goals_paths_are_used_after_the_modelled_build_time_the_robot_standing_meanwhile() -> None:
     cfg = load_config(None)
     build = cfg.supervisor.plan_build_latency_s
     assert build > 0
@@ -126,7 +126,34 @@ def test_a_goals_paths_are_used_after_the_modelled_build_time_the_paper_controll
     c.set_plan(sup.plan_for(cfg, pose=GOAL))
     out = run(c, range(int(build * 30) + 20))
     before = [s for s in out if not s.state["planner"]]
-    assert before and all(s.state["mode"] == "f2" and not s.command["stop"] for s in before)  # f̂₂ walks
+    assert before and all(s.state["mode"] == "f2" and s.command["stop"] for s in before)  # stands, not f̂₂
+    assert "waiting for the paths" in before[0].state["reason"] and not before[-1].state["paths_built"]
     early = [k for k in range(len(out)) if k * PERIOD_NS < round(build * 1e9)]  # the goal was adopted at step 0
     assert len(before) == len(early), (len(before), len(early))
     assert out[-1].state["mode"] == "track" and out[-1].state["path_answers"] == 1
+
+
+def test_a_build_that_never_ends_is_given_up_and_the_paper_controller_takes_the_goal() -> None:
+    """Mode manual with nobody attaching the paths: the wait fails after track_build_timeout_s."""
+    cfg = load_config(None, ("supervisor.track_build_timeout_s=1.0",))
+    c = sup.core_for(cfg, paths="manual")
+    c.set_plan(c.plan_goal(pose=GOAL))
+    out = run(c, range(45))
+    assert all(s.command["stop"] for s in out[:30]), [s.state["reason"] for s in out[:2]]
+    assert out[-1].state["mode"] == "f2" and not out[-1].command["stop"], out[-1].state["reason"]
+    assert any("no paths to the goal in 1 s" in s.state["reason"] for s in out)
+
+
+def test_a_goal_without_paths_stops_the_wait_when_the_build_says_so() -> None:
+    """A build that finds no paths (add_paths hands the plan back without them for a goal too near Q's edge
+    for the margin) ends the wait at once: the paper's controller walks."""
+    c = sup.core_for(CFG, paths="manual")
+    c.set_plan(c.plan_goal(pose=GOAL))
+    first = run(c, range(1))[0]
+    assert first.command["stop"] and not first.state["paths_built"]
+    plan = c.plan
+    assert plan is not None
+    c._paths_ready(plan)  # what the build thread hands over when add_paths finds none
+    after = run(c, range(1, 3))
+    assert after[-1].state["paths_built"] and not after[-1].state["planner"]
+    assert after[-1].state["mode"] == "f2" and not after[-1].command["stop"], after[-1].state["reason"]
