@@ -9,6 +9,9 @@ on a small machine would measure the machine), and writes
 * ``summary.json`` — how many runs reached the goal, failed their search (exit 5, with the reason), did not
   reach it in ``--duration``, or failed otherwise; time to goal and time searching;
 * ``report.md`` — the same as a table, with the command line and the machine;
+* per run, ``shortest_planar_m`` and ``path_over_shortest``: the planar infimum of the shortest visible path
+  from the start (the stack campaign's reference, ``runtime.stack_campaign.shortest_paths``, embedded
+  defaults), so the graph's figures read as the campaign's;
 * with ``--keep-logs``, ``logs/<run>/`` — every process's log of each run (to diagnose a miss).
 
 Regions (``--region``): ``box`` — x ∈ [−2.5, 2.5] m, y ∈ [−4, −0.5] m, θ ∈ [−0.8, 0.8] rad in front of the
@@ -97,6 +100,10 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "time_to_goal_s": stats(t_goal),
         "search_s": stats(search),
         "final_position_error_m": stats([o["final_position_error_m"] for o in reached]),
+        "final_heading_error_rad": stats([o["final_heading_error_rad"] for o in reached]),
+        "path_over_shortest": stats([r["path_over_shortest"] for r in rows if r.get("path_over_shortest")]),
+        "visibility_lost_runs": sum(1 for r in rows if r["outcome"] and r["outcome"].get("visibility_lost")),
+        "runs_with_emergency_stop": sum(1 for r in rows if r["outcome"] and r["outcome"].get("emergencies")),
         "failures": [
             {"start": r["start"], "result": r["result"], "exit_code": r["exit_code"],
              "failure": (r["outcome"] or {}).get("failure"), "never_seen": (r["outcome"] or {}).get("never_seen"),
@@ -116,10 +123,18 @@ def report(args: argparse.Namespace, summary: dict[str, Any], rows: list[dict[st
         f"Reached: **{summary['counts'].get('reached', 0)} / {summary['runs']}**; counts {summary['counts']}; "
         f"ended with 'no valid pose': {summary['ended_no_valid_pose']}; spun the whole run: "
         f"{summary['spun_whole_run']}; runs that searched or recovered first: "
-        f"{summary['started_outside_q_or_searched']}.",
+        f"{summary['started_outside_q_or_searched']}; lost the view: {summary['visibility_lost_runs']}; with an "
+        f"emergency stop: {summary['runs_with_emergency_stop']}.",
         "",
-        "| start (x, y, θ) | result | time to goal s | search s | tried | final error cm | path m |",
-        "|---|---|---|---|---|---|---|",
+        *(f"- {name}: mean {summary[key]['mean']}, median {summary[key]['median']}, p90 {summary[key]['p90']}, "
+          f"max {summary[key]['max']}" for name, key in (("final position error (m)", "final_position_error_m"),
+                                                          ("final heading error (rad)", "final_heading_error_rad"),
+                                                          ("time to goal (s)", "time_to_goal_s"),
+                                                          ("path / shortest visible", "path_over_shortest"))
+          if summary[key]),
+        "",
+        "| start (x, y, θ) | result | time to goal s | search s | tried | final error cm | path m | path / shortest |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         o = r["outcome"] or {}
@@ -127,7 +142,7 @@ def report(args: argparse.Namespace, summary: dict[str, Any], rows: list[dict[st
         lines.append(
             f"| {tuple(r['start'])} | {r['result']} | {o.get('duration_s')} | {o.get('search_s')} | "
             f"{' → '.join(o.get('tried') or []) or '—'} | {'' if err is None else round(100 * err, 1)} | "
-            f"{o.get('path_length_m')} |"
+            f"{o.get('path_length_m')} | {r.get('path_over_shortest')} |"
         )
     if summary["failures"]:
         lines += ["", "## Not reached", ""]
@@ -148,6 +163,19 @@ def inside_q(region: str, goal: tuple[float, float, float]) -> Callable[[tuple[f
     return lambda q: bool(nav.inside([q])[0])
 
 
+def add_shortest(rows: list[dict[str, Any]]) -> None:
+    """Each row's ``shortest_planar_m`` and, for a run that reached, ``path_over_shortest`` (in place)."""
+    from runtime.config import load_config
+    from runtime.stack_campaign import shortest_paths
+
+    starts = [(float(r["start"][0]), float(r["start"][1]), float(r["start"][2])) for r in rows]
+    for row, best in zip(rows, shortest_paths(load_config(None), starts), strict=True):
+        path = (row["outcome"] or {}).get("path_length_m")
+        row["shortest_planar_m"] = best
+        row["path_over_shortest"] = (round(path / best, 4) if best and path is not None and row["result"] == "reached"
+                                     else None)  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="rhex-servo bench start-anywhere", description=__doc__.split("\n")[0])
     p.add_argument("--runs", type=int, default=24)
@@ -158,12 +186,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--force", action="store_true", help="overwrite DIR's outputs")
     p.add_argument("--keep-logs", action="store_true", help="keep every run's process logs in DIR/logs/<run>")
+    p.add_argument("--report-only", action="store_true",
+                   help="no runs: rewrite DIR's summary.json and report.md from its runs.jsonl")
     p.add_argument("up_args", nargs="*", help="more arguments for `up` (after --), e.g. --set k=v")
     args = p.parse_args(argv)
     args.argv = list(argv if argv is not None else sys.argv[1:])
     if args.runs < 1:
         p.error("--runs must be ≥ 1")
     out = Path(args.out)
+    if args.report_only:
+        if not (out / "runs.jsonl").is_file():
+            p.error(f"{out / 'runs.jsonl'}: no such file")
+        done = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines() if line.strip()]
+        add_shortest(done)
+        before = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
+        if "command" in before:  # the runs' own command line and machine, not this one's
+            stored = before["command"].removeprefix("rhex-servo bench start-anywhere ").split()
+            args = p.parse_args(stored)
+            args.argv = stored
+        return write_outputs(args, out, done, before.get("machine") or machine())
     if (out / "runs.jsonl").exists() and not args.force:
         p.error(f"{out / 'runs.jsonl'} exists (use --force to overwrite)")
     out.mkdir(parents=True, exist_ok=True)
@@ -181,13 +222,20 @@ def main(argv: list[str] | None = None) -> int:
             o = row["outcome"] or {}
             print(f"[{i}/{len(starts)}] {start}: {row['result']} in {o.get('duration_s')} s "
                   f"(search {o.get('search_s')} s, {o.get('tried')}) {o.get('failure') or ''}", flush=True)
+    add_shortest(rows)
+    with (out / "runs.jsonl").open("w") as fh:
+        fh.writelines(json.dumps(row, ensure_ascii=False) + "\n" for row in rows)
+    return write_outputs(args, out, rows, where)
+
+
+def write_outputs(args: argparse.Namespace, out: Path, rows: list[dict[str, Any]], where: str) -> int:
     summary = summarise(rows)
     summary["command"] = "rhex-servo bench start-anywhere " + " ".join(args.argv)
     summary["machine"] = where
     (out / "summary.json").write_text(json.dumps(summary, indent=2, ensure_ascii=False) + "\n")
     (out / "report.md").write_text(report(args, summary, rows, where))
     print(json.dumps({k: summary[k] for k in ("runs", "counts", "reached_rate", "ended_no_valid_pose",
-                                                "spun_whole_run")}))
+                                                "spun_whole_run", "visibility_lost_runs")}))
     return 0
 
 
