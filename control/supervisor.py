@@ -643,13 +643,23 @@ class Supervisor:
         t = obs.t_s
         p, m = self.params, self._m
         qc = (float(q[0, 0]), float(q[0, 1]), float(q[0, 2]))
+        # standing for the planner is for a robot well inside Q: at its edge (the estimate flickering across
+        # it, a start at the range barrier) f̂₂ walks inwards first — standing there, every frame judged outside
+        # Q was an emergency stop that also dropped the question (a pixel-level run stood 10 s, 129 stops)
+        room = self._edge_room(q) if m.state == State.F2 else None
+        at_edge = room is not None and room < p.edge_guard_rad
         if self.planner is None and self._paths_wait_until is not None and m.state == State.F2:
             if t <= self._paths_wait_until:
+                if at_edge:
+                    return None
                 return Decision(State.F2, True, 0.0, 0.0, "waiting for the paths to the goal: standing", **tele)
             self._paths_wait_until = None  # a build that never ends: the paper's controller takes the goal
             self._m = m = replace(m, track_note=f"no paths to the goal in {p.track_build_timeout_s:g} s")
+        if at_edge and self.query is not None:
+            self.query, self._answer = None, None  # asked again once inside
         if (
             self.planner is not None
+            and not at_edge
             and m.state == State.F2
             and m.track_plans < p.track_max_plans
             and t - m.track_last_plan_s >= p.track_replan_s
@@ -704,6 +714,16 @@ class Supervisor:
         self._go(State.F2, t, track_plan=None, sigma_sign=0.0, flips=0)  # the certificate: f̂₂ takes over
         self._m = replace(self._m, track_last_plan_s=t, track_note=why)
         return None
+
+    def _edge_room(self, q: np.ndarray) -> float | None:
+        """How far (rad) the pose ``q`` (1, 3) is inside Q's image-space limits: the outermost beacons from the
+        field-of-view limits, and half of ζ₁ − ζ₃ above the range barrier (the planner's convention for its
+        margin, ``control.goal.path_field``); None for a navigation function without such limits."""
+        view = self.view_geometry()
+        if view is None:
+            return None
+        z = camera_map(q[0], view.landmark)
+        return float(min(view.zeta_max - z[0], z[2] - view.zeta_min, 2.0 * (z[0] - z[2] - view.zeta_d)))
 
     def _keep_in_view(self, qc: tuple[float, float, float], here: np.ndarray, measured: np.ndarray,
                       view: ViewGeometry, v: float, w: float) -> float:

@@ -175,3 +175,31 @@ def test_with_whole_beacons_the_planner_keeps_away_from_an_outer_beacon() -> Non
     assert zigzag.fallback_paths is not None and zigzag.fallback_paths.spec.zigzag_leg_m == 0.0
     with pytest.raises(ControlError, match="margin"):
         WholeBeacons(0.25, 0.25, 0.43, 0.43, 0.04, margin_rad=0.5)
+
+
+def test_at_the_edge_of_q_the_robot_walks_inwards_rather_than_stand_for_the_planner() -> None:
+    """Standing for the paths (or a path's answer) is for a robot well inside Q. Near the range barrier the
+    estimate flickers across Q's edge, and standing there made every frame judged outside an emergency stop (a
+    pixel-level run stood 10 s); there f̂₂ walks inwards and the robot stands once it has room."""
+    plan = plan_goal(SETTINGS, pose=GOAL)
+    params = replace(PARAMS, edge_guard_rad=0.03)
+    ys = np.linspace(-3.0, -4.5, 1501)
+    room = [Supervisor(plan.nav, plan.sigma, params)._edge_room(np.array([[0.0, y, 0.0]])) for y in ys]
+    edge_y = next(float(y) for y, r in zip(ys, room, strict=True) if r is not None and 0 < r < 0.01)
+    assert plan.nav.inside(np.array([[0.0, edge_y, 0.0]]))[0]
+
+    def first(q: tuple[float, float, float], planner: object = None) -> Decision:
+        sup = Supervisor(None, None, params)
+        sup.set_goal(plan.nav, plan.sigma, 0.0, planner, paths_coming=planner is None)  # type: ignore[arg-type]
+        z = camera_map(np.asarray(q), LINEAR_LANDMARK)
+        return sup.step(Observation(0.0, q, True, True, float(np.mean(z)), seen=tuple(float(v) for v in z)))  # type: ignore[arg-type]
+
+    inside, edge = (0.3, -2.8, 0.0), (0.0, edge_y, 0.0)
+    assert first(inside).stop and "waiting for the paths" in first(inside).reason
+    at_edge = first(edge)
+    assert at_edge.state == State.F2 and not at_edge.stop and "f̂₂" in at_edge.reason, at_edge.reason
+    assert at_edge.forward_mps or at_edge.turn_radps
+    asked = first(inside, plan.path_from)
+    assert asked.stop and "asked for the path" in asked.reason
+    walks = first(edge, plan.path_from)
+    assert walks.state == State.F2 and not walks.stop, walks.reason
