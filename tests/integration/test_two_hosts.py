@@ -282,7 +282,8 @@ def test_onboard_loop_runs_while_telemetry_reaches_the_ground_and_survives_a_lin
         hold_s = sum(1 for _, s in during if s.mode == "hold") / 30.0
         assert rate > 20, f"control/state onboard at {rate:.0f} Hz during the cut (30 Hz expected)"
         assert gap < 0.3, f"the onboard loop paused {gap:.2f} s during the cut"
-        assert modes_during <= {"f1", "f2", "done", "hold"}, f"onboard loop disturbed by the cut: {modes_during}"
+        servoing = {"f1", "f2", "track", "settle", "fine", "done", "hold"}  # no emergency, search or idle
+        assert modes_during <= servoing, f"onboard loop disturbed by the cut: {modes_during}"
         assert hold_s < 0.25 * CUT_S, f"held {hold_s:.2f} s of the {CUT_S} s cut"
         assert truth_during and max(t.forward_mps for _, t in truth_during) > 0.05
         assert distance(after_cut) < distance(before_cut) - 0.2, (before_cut, after_cut)
