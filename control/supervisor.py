@@ -91,6 +91,8 @@ class PathQuery:
     ident: int
     q: tuple[float, float, float]
     t_s: float
+
+
 SEARCHING = (State.EMERGENCY_STOP, State.EMERGENCY_ROTATE, State.RECOVER)
 
 
