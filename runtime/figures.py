@@ -20,6 +20,24 @@ def stats(values: Iterable[float | None]) -> dict[str, float] | None:
             "p90": round(float(np.percentile(a, 90)), 4), "max": round(float(a.max()), 4), "n": len(v)}  # fmt: skip
 
 
+SOFTWARE = ("rhex-servo", "numpy", "scipy", "opencv-python-headless", "msgspec")
+"""The distributions whose versions a campaign's figures depend on (floating point: a release of numpy or
+OpenCV can move a run's path by millimetres)."""
+
+
+def software() -> dict[str, str | None]:
+    """The installed version of each of :data:`SOFTWARE` (None where it is not installed)."""
+    import importlib.metadata
+
+    out: dict[str, str | None] = {}
+    for name in SOFTWARE:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
 def machine() -> str:
     """Architecture, CPU count, Python version and the 1-minute load average now (how busy the machine was)."""
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan

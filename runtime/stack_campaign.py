@@ -28,8 +28,9 @@ import numpy as np
 
 from runtime.config import RobotConfig, load_config
 from runtime.executors import open_executor, ordered_map
-from runtime.figures import machine, stats
+from runtime.figures import machine, software, stats
 from runtime.processes.supervisor import plan_for
+from runtime.recording import git_state
 from runtime.twin import LEVELS, Disturbances, run_twin
 from sim_backend.starts import REGIONS, draw_starts, read_starts
 
@@ -252,6 +253,8 @@ def write(rows: list[dict[str, Any]], spec: StackSpec, out: Path, command: str) 
     summary = summarise(rows, spec)
     summary["command"] = command
     summary["machine"] = where
+    revision, dirty = git_state()
+    summary["software"] = {"git_revision": revision, "git_dirty": dirty, **software()}  # to reproduce it exactly
     paths = [out / "runs.jsonl", out / "summary.json", out / "report.md"]
     with paths[0].open("w") as fh:
         for r in rows:

@@ -146,8 +146,11 @@ def test_stack_campaign_is_identical_whatever_the_jobs(tmp_path: Path) -> None:
     assert strip == [{k: v for k, v in r.items() if k != "wall_s"} for r in two]
     files = write(one, spec, tmp_path / "out", "test")
     summary = json.loads(files[1].read_text())
-    assert summary == json.loads(json.dumps({**summarise(one, spec), "command": "test",
-                                             "machine": summary["machine"]}))  # fmt: skip
+    written = {"command": "test", "machine": summary["machine"], "software": summary["software"]}
+    assert summary == json.loads(json.dumps({**summarise(one, spec), **written}))
+    # the versions the figures depend on, and the checkout's revision when run from one
+    assert summary["software"]["numpy"] == np.__version__ and summary["software"]["rhex-servo"]
+    assert "git_revision" in summary["software"]
     assert summary["runs"] == 2 and sum(summary["counts"].values()) == 2
     lines = files[0].read_text().splitlines()
     assert [json.loads(x)["start"] for x in lines] == [[-0.083, -1.93, 0.308], [0.3, -2.0, 0.1]]
