@@ -189,9 +189,9 @@ class Step:
 PathsMode = Literal["now", "background", "manual"]
 """When the short controller's paths to a goal are built (about a second), and its path queries answered:
 ``now`` with the goal, and each query when asked (the twin, tests: the answer is used
-``path_query_latency_s`` later on the caller's clock); ``background`` in a thread while the paper's controller
-starts, each query in a thread (the supervisor process: planning must not stall the loop, the goal's reply or
-the driver's deadman); ``manual`` only when :meth:`SupervisorCore.attach_paths` and
+``path_query_latency_s`` later on the caller's clock); ``background`` in a thread while the robot stands (the
+state machine's ``paths_coming``), each query in a thread (the supervisor process: planning must not stall the
+loop, the goal's reply or the driver's deadman); ``manual`` only when :meth:`SupervisorCore.attach_paths` and
 :meth:`SupervisorCore.answer_query` are called (replay: at the steps the recording says)."""
 
 log = logging.getLogger(__name__)
@@ -285,7 +285,7 @@ class SupervisorCore:
             t0 = time.monotonic()
             try:
                 built = add_paths(plan, goal_settings)
-            except Exception:  # a planner bug must not leave the robot standing: no paths → the paper's
+            except Exception:  # a planner bug must not leave the robot standing: no paths → the paper's controller
                 log.exception("building the paths to %s failed", plan.pose)
                 built = plan
             self.build_s = time.monotonic() - t0
