@@ -151,29 +151,26 @@ def report(args: argparse.Namespace, summary: dict[str, Any], rows: list[dict[st
     return "\n".join(lines) + "\n"
 
 
-def inside_q(region: str, goal: tuple[float, float, float]) -> Callable[[tuple[float, float, float]], bool] | None:
-    """Q's predicate for ``uniform-q`` (the embedded defaults' navigation function for ``goal``), else None."""
+def inside_q(region: str) -> Callable[[tuple[float, float, float]], bool] | None:
+    """Q's predicate for ``uniform-q`` (the stack campaign's, on the embedded defaults), else None."""
     if region != "uniform-q":
         return None
-    from control.goal import plan_goal
     from runtime.config import load_config
-    from runtime.processes.supervisor import goal_settings
+    from runtime.stack_campaign import q_predicate
 
-    nav = plan_goal(goal_settings(load_config(None)), pose=goal, with_paths=False).nav
-    return lambda q: bool(nav.inside([q])[0])
+    return q_predicate(load_config(None))
 
 
 def add_shortest(rows: list[dict[str, Any]]) -> None:
     """Each row's ``shortest_planar_m`` and, for a run that reached, ``path_over_shortest`` (in place)."""
     from runtime.config import load_config
-    from runtime.stack_campaign import shortest_paths
+    from runtime.stack_campaign import path_ratio, shortest_paths
 
     starts = [(float(r["start"][0]), float(r["start"][1]), float(r["start"][2])) for r in rows]
     for row, best in zip(rows, shortest_paths(load_config(None), starts), strict=True):
-        path = (row["outcome"] or {}).get("path_length_m")
         row["shortest_planar_m"] = best
-        row["path_over_shortest"] = (round(path / best, 4) if best and path is not None and row["result"] == "reached"
-                                     else None)  # fmt: skip
+        row["path_over_shortest"] = path_ratio((row["outcome"] or {}).get("path_length_m"), best,
+                                               row["result"] == "reached")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -210,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     where = machine()
     goal = (0.0, -1.6, 0.0)
-    starts = draw_starts(args.runs, args.seed, args.region, goal, args.min_goal_distance_m, inside_q(args.region, goal))
+    starts = draw_starts(args.runs, args.seed, args.region, goal, args.min_goal_distance_m, inside_q(args.region))
     rows: list[dict[str, Any]] = []
     with (out / "runs.jsonl").open("w") as fh:
         for i, start in enumerate(starts, 1):

@@ -69,12 +69,24 @@ class StackSpec:
         return load_config(self.config_path, self.overrides)
 
 
+def q_predicate(cfg: RobotConfig) -> Callable[[tuple[float, float, float]], bool]:
+    """Whether a pose lies in Q of the navigation function for ``[supervisor] goal`` (the ``uniform-q`` draw)."""
+    nav = plan_for(cfg, pose=tuple(float(v) for v in cfg.supervisor.goal)).nav
+    return lambda q: bool(nav.inside([q])[0])
+
+
+def path_ratio(path_m: float | None, shortest_m: float | None, reached: bool) -> float | None:
+    """path / shortest visible path (4 decimals) for a run that reached the goal; None otherwise."""
+    if not reached or path_m is None or shortest_m is None or shortest_m <= 0:
+        return None
+    return round(path_m / shortest_m, 4)
+
+
 def plan_starts(spec: StackSpec, cfg: RobotConfig) -> list[tuple[float, float, float]]:
     """The campaign's start poses (the region's first ``runs`` draws, or the file's first ``runs`` lines)."""
     goal = tuple(float(v) for v in cfg.supervisor.goal)
     if spec.starts in REGIONS:
-        nav = plan_for(cfg, pose=goal).nav
-        return draw_starts(spec.runs, spec.seed, spec.starts, goal, inside_q=lambda q: bool(nav.inside([q])[0]))  # type: ignore[arg-type]
+        return draw_starts(spec.runs, spec.seed, spec.starts, goal, inside_q=q_predicate(cfg))  # type: ignore[arg-type]
     starts = read_starts(spec.starts)
     if len(starts) < spec.runs:
         raise ValueError(f"{spec.starts}: {len(starts)} starts, {spec.runs} runs asked for")
@@ -155,9 +167,7 @@ def run_stack(spec: StackSpec, jobs: int = 1, progress: Callable[[int, int], Non
     if shortest:
         for row, best in zip(rows, shortest_paths(cfg, starts), strict=True):
             row["shortest_planar_m"] = best
-            path = row["outcome"]["path_length_m"]
-            row["path_over_shortest"] = None if best is None or best <= 0 or not row["outcome"]["reached"] \
-                else round(path / best, 4)  # fmt: skip
+            row["path_over_shortest"] = path_ratio(row["outcome"]["path_length_m"], best, row["outcome"]["reached"])
     return rows
 
 

@@ -20,8 +20,8 @@ def test_the_first_n_starts_of_a_seed_do_not_depend_on_how_many_are_asked() -> N
 
 def test_the_graph_benchs_uniform_q_starts_are_the_stack_campaigns() -> None:
     """So that `bench start-anywhere --region uniform-q --seed 1` pairs by start with `campaign stack --seed 1`."""
-    q = inside_q("uniform-q", GOAL)
-    assert q is not None and inside_q("box", GOAL) is None
+    q = inside_q("uniform-q")
+    assert q is not None and inside_q("box") is None
     graph = draw_starts(6, 1, "uniform-q", GOAL, 0.3, q)
     assert graph == plan_starts(StackSpec(runs=6, seed=1), load_config(None))
     assert all(q(s) for s in graph)
